@@ -10,6 +10,8 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test]'
+	@echo "compiling the vanishing-point kernels once (about 20 s; cached after that)"
+	$(BIN)/python -m vnav.common.vp_kernels
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -65,15 +65,15 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from vnav.common import vp_kernels
+
 MODES = ("consensus", "paper")
 DEFAULT_MODE = "consensus"  # chosen by measurement: docs/vanishing-point.md
 
-_K3 = np.ones((3, 3), np.uint8)
 _DIAG = np.eye(3, dtype=np.uint8)  # "\" : the right guideline's direction (1, 1), y down
 _ANTI = np.ascontiguousarray(np.fliplr(_DIAG))  # "/" : the left guideline's direction (1, -1)
 # A fixed table of uniform numbers: RANSAC draws are deterministic and cost nothing to make.
 _U = np.random.default_rng(20260101).random(8192)
-_ONES3 = np.ones(3)
 _TRIU: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
 
@@ -443,63 +443,19 @@ def line_supports(g: np.ndarray, p: VPParams = DEFAULT_PARAMS, pixels: list | No
     """Line supports of a grayscale image: rows (x, y, ux, uy, length, width, strength), working pixels.
 
     Edge pixels are binned by gradient direction (8 bins of 45 degrees, polarity kept), once with bins
-    starting at 0 and once shifted by half a bin. In each partition a pixel is kept only if none of its
-    8 neighbours is an edge pixel of another bin, so one connected-components pass separates the bins.
-    Each region's moments give its centre, direction, length sqrt(12 l1) and width sqrt(12 l2)."""
+    starting at 0 and once shifted by half a bin, so no line lies on a bin boundary in both. In each
+    partition a pixel is kept only if none of its 8 neighbours is an edge pixel of another bin, so
+    8-connected regions of kept pixels are regions of one bin. Each region's gradient-weighted moments give
+    its centre, direction, length sqrt(12 l1) and width sqrt(12 l2) (the loops: common/vp_kernels.py)."""
     h, w = g.shape
-    gx, gy, _, _, mag, t = _gradients(g, p)
-    pts = cv2.findNonZero(cv2.compare(mag, t, cv2.CMP_GE))
-    if pts is None:
-        return np.zeros((0, 7))
-    pts = pts.reshape(-1, 2)
-    xs, ys = pts[:, 0], pts[:, 1]
-    fi = ys * w + xs
-    ex = gx.ravel().take(fi).astype(np.float32)
-    ey = gy.ravel().take(fi).astype(np.float32)
+    gx, gy = cv2.spatialGradient(g)
+    xs, ys, ex, ey, mg = vp_kernels.edge_pixels(gx, gy, p.edge_share, p.edge_min)
     if pixels is not None:  # the edge pixels themselves, for the consensus mode's pixel check
-        pixels.append((xs, ys, ex, ey, mag.ravel().take(fi)))
-    nb = 8
-    a = cv2.phase(ex, ey).ravel() * np.float32(nb / (2 * math.pi))
-    # both partitions in one image: A in rows [0, h), B in rows [h+1, 2h+1), a blank row between
-    b = np.concatenate([a, a + np.float32(0.5)]).astype(np.uint8)
-    b &= np.uint8(nb - 1)  # bin 8 (the half-shifted last bin) is bin 0
-    bz = np.zeros((2 * h + 1) * w, np.uint8)
-    bz[np.concatenate([fi, fi + (h + 1) * w])] = b + np.uint8(1)
-    bimg = bz.reshape(2 * h + 1, w)
-    # kept: an edge pixel whose 8 neighbours are blank or of its own bin (max and min over 3x3 equal it;
-    # blank pixels wrap to 255 in the min)
-    bm1 = bimg - np.uint8(1)
-    same = cv2.bitwise_and(cv2.compare(cv2.dilate(bimg, _K3), bimg, cv2.CMP_EQ),
-                           cv2.compare(cv2.erode(bm1, _K3), bm1, cv2.CMP_EQ))
-    keep = cv2.bitwise_and(same, cv2.compare(bimg, 0, cv2.CMP_GT))
-    n, lab = cv2.connectedComponents(keep, connectivity=8, ltype=cv2.CV_32S)
-    kp = cv2.findNonZero(keep)
-    if kp is None:
+        pixels.append((xs, ys, ex, ey, mg))
+    if len(xs) == 0:
         return np.zeros((0, 7))
-    kp = kp.reshape(-1, 2)
-    kx, ky = kp[:, 0], kp[:, 1]
-    lb = lab.ravel().take(ky * w + kx)
-    ky = ky % (h + 1)  # partition B's rows back to the image's
-    mg = mag.ravel().take(ky * w + kx).astype(np.float64)
-    x = kx.astype(np.float64)
-    y = ky.astype(np.float64)
-    # gradient-weighted moments: the centre line of each edge band, not of its thresholded outline
-    strength = np.bincount(lb, mg, n)  # summed gradient: length times contrast
-    c = np.maximum(strength, 1e-9)
-    mx = np.bincount(lb, mg * x, n) / c
-    my = np.bincount(lb, mg * y, n) / c
-    cxx = np.bincount(lb, mg * x * x, n) / c - mx * mx
-    cyy = np.bincount(lb, mg * y * y, n) / c - my * my
-    cxy = np.bincount(lb, mg * x * y, n) / c - mx * my
-    tr = cxx + cyy
-    dd = np.sqrt((cxx - cyy) ** 2 + 4 * cxy * cxy)
-    length = np.sqrt(np.maximum(6 * (tr + dd), 0.0))
-    width = np.sqrt(np.maximum(6 * (tr - dd), 0.0))
-    ok = (length >= p.seg_min_len) & (width <= p.seg_max_width) & (length >= p.seg_min_elongation * width)
-    ok[0] = False
-    i = np.nonzero(ok)[0]
-    th = 0.5 * np.arctan2(2 * cxy[i], cxx[i] - cyy[i])
-    return np.stack([mx[i], my[i], np.cos(th), np.sin(th), length[i], width[i], strength[i]], 1)
+    return vp_kernels.line_segments(xs, ys, ex, ey, mg, h, w, 8, p.seg_min_len, p.seg_max_width,
+                                    p.seg_min_elongation)
 
 
 def _consensus(g: np.ndarray, p: VPParams, cx: float, cy: float) -> VPResult:
@@ -515,77 +471,30 @@ def _consensus(g: np.ndarray, p: VPParams, cx: float, cy: float) -> VPResult:
 
 def vp_from_segments(segs: np.ndarray, w: int, h: int, p: VPParams = DEFAULT_PARAMS, pixels=None) -> VPResult:
     """Consensus VP from segments (rows x, y, ux, uy, length[, width, strength]) of a w x h image;
-    ``pixels`` (x, y, gx, gy, magnitude of the edge pixels) re-ranks the best hypotheses."""
+    ``pixels`` (x, y, gx, gy, magnitude of the edge pixels) re-ranks the best hypotheses. The loops are in
+    common/vp_kernels.py; this function is their order and the decisions between them."""
     segs = np.asarray(segs, float)
     if segs.ndim != 2 or len(segs) == 0:
         return _invalid("too_few_points", support=0)
     if segs.shape[1] < 7:  # no strength column: strength = length
         segs = np.column_stack([segs[:, :5], np.zeros(len(segs)), segs[:, 4]])
-    vert = _vertical_direction(segs, w, h, p)
-    all_segs = segs
-    s2 = np.abs(2 * segs[:, 2] * segs[:, 3])  # |sin 2 theta|: 0 for horizontal and vertical segments
-    keep = s2 > math.sin(2 * math.radians(p.axis_excl_deg))
-    segs = segs[keep]
-    m = len(segs)
+    cols = np.ascontiguousarray(segs.T)  # (7, n): each column of the segments contiguous, for the kernels
+    q = _sines(p)
+    vert = _vertical_direction(cols, w, h, p)
+    # |sin 2 theta|: 0 for horizontal and vertical segments, the other two Manhattan directions
+    keep = np.abs(2 * cols[2] * cols[3]) > q.axis_excl
+    mx, my, ux, uy, ln, _, st = sel = cols[:, keep]
+    m = sel.shape[1]
     if m < p.min_segments:
         return _invalid("too_few_points", support=m)
-    mx, my, ux, uy, ln, _, st = segs.T
-    nx, ny = -uy, ux
-    c = -(nx * mx + ny * my)
-    # hypotheses: length-weighted random pairs (inverse CDF on the fixed uniform table) and every pair
-    # of the longest segments
-    cdf = np.cumsum(ln)
-    cdf /= cdf[-1]
-    k = p.hypotheses
-    i = np.minimum(np.searchsorted(cdf, _U[:k]), m - 1)
-    j = np.minimum(np.searchsorted(cdf, _U[k:2 * k]), m - 1)
-    order = np.argsort(-ln)
-    if p.top_pairs > 1:
-        top = order[:p.top_pairs]
-        ti, tj = _triu(len(top))
-        i, j = np.concatenate([i, top[ti]]), np.concatenate([j, top[tj]])
-    vz = nx[i] * ny[j] - ny[i] * nx[j]
-    ok = np.abs(vz) > math.sin(math.radians(p.min_pair_angle_deg))  # near-parallel pairs meet anywhere
-    if not ok.any():
+    vx, vy, score, crossing = vp_kernels.scored_hypotheses(
+        mx, my, ux, uy, ln, _U, p.hypotheses, p.top_pairs, q.min_pair, w, h, vert is not None,
+        _NO_VERT if vert is None else vert, p.focal_share * w, q.horizon, p.horizon_keep, p.score_segments,
+        q.angle, p.orient_bins)
+    if crossing == 0:  # near-parallel pairs meet anywhere
         return _invalid("parallel_lines", support=m)
-    vx = (ny[i] * c[j] - c[i] * ny[j])[ok] / vz[ok]
-    vy = (c[i] * nx[j] - nx[i] * c[j])[ok] / vz[ok]
-    keep = (vx >= 0) & (vx <= w - 1) & (vy >= 0) & (vy <= h - 1)
-    vx, vy = vx[keep], vy[keep]
-    prior = None
-    if vert is not None and len(vx):
-        # the forward VP of a corridor is horizontal: near the horizon that the verticals define
-        dx, dy, f = vx - w / 2.0, vy - h / 2.0, p.focal_share * w
-        elev = np.abs(dx * vert[0] + dy * vert[1] + f * vert[2]) / np.sqrt(dx * dx + dy * dy + f * f)
-        prior = elev < math.sin(math.radians(p.horizon_tol_deg))
     if len(vx) == 0:
         return _invalid("implausible", support=m)
-    # score on the longest segments: support per orientation bin, summed as square roots
-    sc = order[:p.score_segments]
-    sln = ln[sc]
-    # (hypotheses, segments) in float32, in place: the largest arrays of an estimate
-    f32 = np.float32
-    ex = vx.astype(f32)[:, None] - mx[sc].astype(f32)
-    ey = vy.astype(f32)[:, None] - my[sc].astype(f32)
-    cr = nx[sc].astype(f32) * ex
-    cr += ny[sc].astype(f32) * ey
-    cr *= cr
-    ex *= ex
-    ey *= ey
-    ex += ey
-    ex *= f32(math.sin(math.radians(p.angle_tol_deg)) ** 2)
-    inl = cr < ex
-    nbins = p.orient_bins
-    ob = (((np.arctan2(uy[sc], ux[sc]) + math.pi / 2) % math.pi) * (nbins / math.pi)).astype(np.intp) % nbins
-    onehot = np.zeros((len(sc), nbins), f32)
-    onehot[np.arange(len(sc)), ob] = sln
-    score = np.sqrt(inl.astype(f32) @ onehot).sum(1).astype(np.float64)
-    if prior is not None and prior.any():
-        # prefer a VP near the horizon unless one off it has far more support (the prior can be wrong:
-        # a tilted camera with an unusual focal length, a scene without true verticals)
-        gated = np.where(prior, score, 0.0)
-        if gated.max() >= p.horizon_keep * score.max():
-            score = gated
     best = int(np.argmax(score))
     if pixels is not None and len(vx) > 1:
         # the best few, each moved to its own least-squares optimum first (an intersection of two short
@@ -598,61 +507,70 @@ def vp_from_segments(segs: np.ndarray, w: int, h: int, p: VPParams = DEFAULT_PAR
             if not far.any() or score[top][far].max() < p.rerank_margin * score[top[0]]:
                 top = top[:1]
         if len(top) > 1:
+            nx, ny = -uy, ux
+            c = -(nx * mx + ny * my)
             rx, ry = vx[top], vy[top]
             for _ in range(2):
-                rx, ry = _refine_many(rx, ry, mx, my, nx, ny, c, ln, math.sin(math.radians(p.angle_tol_deg)))
+                rx, ry = vp_kernels.refine_many(rx, ry, mx, my, nx, ny, c, ln, q.angle)
             vx, vy = rx, ry
-            best = _rerank(vx, vy, score[top], pixels, p)
+            best = _rerank(vx, vy, pixels, p)
     v0, v1 = float(vx[best]), float(vy[best])
     if vert is not None and p.manhattan_ratio > 0:
-        alt = _manhattan_check(all_segs, vert, (v0, v1), w, h, p)
+        alt = _manhattan_check(cols, vert, (v0, v1), w, h, p)
         if alt is not None:
             return alt
     # refinement: weighted least squares on the lines of the supporting segments, weights length^2/dist^2
-    cov = None
-    inl = np.zeros(m, bool)
-    lines = np.stack([nx, ny, c])  # (3, m): one weighted product gives all the normal equations' sums
-    ln2 = ln * ln
-    for f in (1.0, 1.0, 0.75):
-        ddx, ddy = v0 - mx, v1 - my
-        d2 = ddx * ddx + ddy * ddy + 1.0
-        rr = nx * ddx + ny * ddy
-        st_tol = math.sin(math.radians(p.angle_tol_deg * f))
-        inl = rr * rr < st_tol * st_tol * d2
-        n_in = int(np.count_nonzero(inl))
-        if n_in < 2:
-            break
-        wt = np.where(inl, ln2 / d2, 0.0)
-        (s00, s01, s02), (_, s11, s12), (_, _, s22) = ((lines * wt) @ lines.T).tolist()
-        b0, b1 = -s02, -s12
-        det = s00 * s11 - s01 * s01
-        if det <= 1e-12 * max(s00 * s11, 1e-300):
-            break
-        v0, v1 = (s11 * b0 - s01 * b1) / det, (s00 * b1 - s01 * b0) / det
-        # sum wt (a . v + c)^2, the quadratic form of the same sums
-        ssr = (s00 * v0 * v0 + 2 * s01 * v0 * v1 + s11 * v1 * v1 + 2 * (s02 * v0 + s12 * v1) + s22)
-        s2r = max(ssr, 0.0) / max(n_in - 2, 1)
-        cov = (s2r * s11 / det, s2r * s00 / det)
+    v0, v1, var_x, var_y, has_cov, inl, spread = vp_kernels.refine_vp(v0, v1, mx, my, ux, uy, ln, q.refine)
     r = VPResult(valid=False, reason="too_few_points", mode="consensus", width=w, height=h, cx=0.0, cy=0.0,
-                 x_v=v0, y_v=v1, support=int(inl.sum()))
-    if r.support < p.min_segments or cov is None:
+                 x_v=v0, y_v=v1, support=int(np.count_nonzero(inl)))
+    if r.support < p.min_segments or not has_cov:
         return r
     f2 = p.sigma_floor_consensus ** 2
-    r.sigma, r.sigma_y = math.sqrt(max(cov[0], 0.0) + f2), math.sqrt(max(cov[1], 0.0) + f2)
-    # spread of the support's directions (sine of the angle between two equal bundles): a VP seen
+    r.sigma, r.sigma_y = math.sqrt(max(var_x, 0.0) + f2), math.sqrt(max(var_y, 0.0) + f2)
+    # spread: the sine of the angle between two equal bundles of the support's directions; a VP seen
     # through near-parallel lines only is ill-posed
-    w2 = ln[inl]
-    c2, s2_ = 2 * ux[inl] * ux[inl] - 1, 2 * ux[inl] * uy[inl]  # cos 2t, sin 2t
-    res_len = math.hypot(float(w2 @ c2), float(w2 @ s2_)) / float(w2.sum())
-    spread = math.sqrt(max(0.0, 1.0 - res_len * res_len))
-    v = np.array([v0, v1])
-    r.left, r.right = _guidelines(v, mx[inl], my[inl], st[inl])
+    r.left, r.right = _guidelines(v0, v1, mx, my, st, inl)
     if r.left is None or r.right is None:  # a guideline short of support: look wider, all segments
-        ddx, ddy = v0 - mx, v1 - my
-        loose = (nx * ddx + ny * ddy) ** 2 < math.sin(math.radians(3 * p.angle_tol_deg)) ** 2 * (ddx * ddx + ddy * ddy)
-        left, right = _guidelines(v, mx[loose], my[loose], st[loose])
+        left, right = _guidelines(v0, v1, mx, my, st, _pointing_at(v0, v1, mx, my, ux, uy, 3 * p.angle_tol_deg))
         r.left, r.right = r.left or left, r.right or right
     return _check(r, w, h, p, spread)
+
+
+_NO_VERT = np.zeros(3)
+_SIN_2DEG = math.sin(math.radians(2.0))
+
+
+@dataclass(frozen=True)
+class _Sines:
+    """The sines of VPParams' angles, worked out once per parameter set."""
+
+    axis_excl: float
+    min_pair: float
+    horizon: float
+    angle: float
+    vertical: float
+    manhattan: float
+    pixel: float
+    refine: np.ndarray  # the refinement's tolerances: two passes at angle_tol_deg, a last at 3/4 of it
+
+
+_SINES: dict[VPParams, _Sines] = {}
+
+
+def _sines(p: VPParams) -> _Sines:
+    if p not in _SINES:
+        def s(deg):
+            return math.sin(math.radians(deg))
+        _SINES[p] = _Sines(s(2 * p.axis_excl_deg), s(p.min_pair_angle_deg), s(p.horizon_tol_deg), s(p.angle_tol_deg),
+                           s(p.vertical_deg), s(p.manhattan_tol_deg), s(p.pixel_tol_deg),
+                           np.sin(np.radians(p.angle_tol_deg * np.array([1.0, 1.0, 0.75]))))
+    return _SINES[p]
+
+
+def _pointing_at(v0, v1, mx, my, ux, uy, tol_deg: float) -> np.ndarray:
+    """Mask of the segments whose lines pass within ``tol_deg`` of (v0, v1), seen from the segment."""
+    ddx, ddy = v0 - mx, v1 - my
+    return (uy * ddx - ux * ddy) ** 2 < math.sin(math.radians(tol_deg)) ** 2 * (ddx * ddx + ddy * ddy)
 
 
 def _manhattan_support(mx, my, nx, ny, c, ln, pts, vert, w, h, f, tol_deg):
@@ -675,40 +593,23 @@ def _manhattan_support(mx, my, nx, ny, c, ln, pts, vert, w, h, f, tol_deg):
     return inl.astype(np.float64) @ ln, inl
 
 
-def _pair_support(mx, my, nx, ny, ln, v, vert, w, h, f, s2) -> float:
-    """``_manhattan_support`` of one forward VP ``v`` (``s2``: the squared sine of the tolerance)."""
-    v0, v1 = v
-    d1x, d1y = v0 - w / 2.0, v1 - h / 2.0
-    d3x, d3y = vert[1] * f - vert[2] * d1y, vert[2] * d1x - vert[0] * f
-    d3z = vert[0] * d1y - vert[1] * d1x
-    x2 = d3z
-    x0, x1 = f * d3x + w / 2.0 * d3z, f * d3y + h / 2.0 * d3z
-    ex, ey = v0 - mx, v1 - my
-    num = nx * ex + ny * ey
-    k = num * num < s2 * (ex * ex + ey * ey)
-    ex, ey = x0 - mx * x2, x1 - my * x2
-    num = nx * ex + ny * ey
-    k |= num * num < s2 * (ex * ex + ey * ey)
-    return float(np.dot(ln, k))
-
-
-def _manhattan_check(segs, vert, v, w, h, p: VPParams) -> VPResult | None:
+def _manhattan_check(cols, vert, v, w, h, p: VPParams) -> VPResult | None:
     """Frontal views (a facade, a lobby) show few lines to the forward VP but many to the lateral one. Given
     the verticals, each forward direction on the horizon has a lateral partner (orthogonal to both); the
     forward VP whose pair explains the most segments (excluding the verticals) replaces the winner ``v``
     when it explains ``manhattan_ratio`` times what the winner and its partner do. Returns that result, or
-    None to keep the winner."""
-    sel = np.abs(segs[:, 2]) >= math.sin(math.radians(p.vertical_deg))
-    if sel.sum() < p.min_segments:
-        return None
-    mx, my, ux, uy, ln = segs[sel, :5].T
-    nx, ny = -uy, ux
-    c = -(nx * mx + ny * my)
+    None to keep the winner. ``cols``: the segments' columns (7, n)."""
     f = p.focal_share * w
     tol = p.manhattan_tol_deg  # vert: a unit vector (_vertical_direction)
-    mine = _pair_support(mx, my, nx, ny, ln, v, vert, w, h, f, math.sin(math.radians(tol)) ** 2)
-    if float(ln.sum()) <= p.manhattan_ratio * mine:  # nothing could explain enough more: the usual case
+    q = _sines(p)
+    total, mine, count = vp_kernels.pair_support(cols[0], cols[1], cols[2], cols[3], cols[4], float(v[0]),
+                                                 float(v[1]), vert, w, h, f, q.manhattan ** 2, q.vertical)
+    if count < p.min_segments or total <= p.manhattan_ratio * mine:  # nothing could explain enough more
         return None
+    sel = np.abs(cols[2]) >= q.vertical
+    mx, my, ux, uy, ln = cols[:5, sel]
+    nx, ny = -uy, ux
+    c = -(nx * mx + ny * my)
     z = np.array([0.0, 0.0, 1.0])
     h1 = z - vert[2] * vert
     nh = math.sqrt(float(h1 @ h1))
@@ -780,112 +681,46 @@ def _manhattan_check(segs, vert, v, w, h, p: VPParams) -> VPResult | None:
     dpsi = 0.5 * (fine[good[-1]] - fine[good[0]]) + math.radians(0.1 * p.manhattan_step_deg)
     sig = f * dpsi / max(d[k, 2] ** 2, 1e-3)
     r.sigma = r.sigma_y = math.sqrt(sig * sig + p.sigma_floor_consensus ** 2)
-    vv = np.array([v0, v1])
-    ddx, ddy = v0 - mx, v1 - my
-    loose = (nx * ddx + ny * ddy) ** 2 < math.sin(math.radians(3 * p.angle_tol_deg)) ** 2 * (ddx * ddx + ddy * ddy)
-    r.left, r.right = _guidelines(vv, mx[loose], my[loose], segs[sel, 6][loose])
+    loose = _pointing_at(v0, v1, mx, my, ux, uy, 3 * p.angle_tol_deg)
+    r.left, r.right = _guidelines(v0, v1, mx, my, cols[6, sel], loose)
     return _check(r, w, h, p, 1.0)
 
 
-def _refine_many(vx, vy, mx, my, nx, ny, c, ln, sin_tol):
-    """One weighted least-squares step for many hypotheses at once (rows: hypotheses, columns: segments)."""
-    ddx, ddy = vx[:, None] - mx, vy[:, None] - my
-    d2 = ddx * ddx + ddy * ddy + 1.0
-    rr = nx * ddx + ny * ddy
-    wt = np.where(rr * rr < sin_tol * sin_tol * d2, ln * ln / d2, 0.0)
-    s00, s01, s11 = wt @ (nx * nx), wt @ (nx * ny), wt @ (ny * ny)
-    b0, b1 = -(wt @ (nx * c)), -(wt @ (ny * c))
-    det = s00 * s11 - s01 * s01
-    ok = det > 1e-9 * np.maximum(s00 * s11, 1e-300)
-    safe = np.where(ok, det, 1.0)
-    return (np.where(ok, (s11 * b0 - s01 * b1) / safe, vx), np.where(ok, (s00 * b1 - s01 * b0) / safe, vy))
-
-
-def _rerank(vx, vy, score, pixels, p: VPParams) -> int:
-    """Among the ``rerank`` best hypotheses, the one whose rays agree with the most gradient: every diagonal
-    edge pixel whose edge points at it (within ``pixel_tol_deg``) adds its gradient magnitude. Few, short
-    segments (small images) leave the segment score ambiguous; the pixels of every guideline still vote."""
-    top = np.argsort(-score)[:p.rerank]
-    top = top[score[top] > 0]
-    if len(top) < 2:
-        return int(top[0]) if len(top) else int(np.argmax(score))
+def _rerank(vx, vy, pixels, p: VPParams) -> int:
+    """Among the hypotheses (the best few, refined), the one whose rays agree with the most gradient: every
+    diagonal edge pixel whose edge points at it (within ``pixel_tol_deg``) adds its gradient magnitude. Few,
+    short segments (small images) leave the segment score ambiguous; the pixels of every guideline still
+    vote."""
     xs, ys, ex, ey, mg = pixels
-    ax, ay = np.abs(ex), np.abs(ey)
-    lim = ax + ay
-    lim *= np.float32(p.diag_ratio)
-    idx = np.flatnonzero((ax >= lim) & (ay >= lim))
-    idx = idx[::max(1, len(idx) // p.rerank_pixels)]
-    x, y = xs.take(idx).astype(np.float32), ys.take(idx).astype(np.float32)
-    gx, gy, m = ex.take(idx), ey.take(idx), mg.take(idx).astype(np.float32)
-    # (hypotheses, pixels), float32, in place
-    dx = vx[top].astype(np.float32)[:, None] - x
-    dy = vy[top].astype(np.float32)[:, None] - y
-    dot = dx * gx  # the gradient is normal to the edge: 0 when the edge points at the hypothesis
-    dot += dy * gy
-    dot *= dot
-    dx *= dx
-    dy *= dy
-    dx += dy  # squared distance
-    ok = dx > np.float32(16.0)
-    dy = np.multiply(dx, np.float32(math.sin(math.radians(p.pixel_tol_deg)) ** 2) * (gx * gx + gy * gy), out=dy)
-    ok &= dot < dy
-    return int(top[int(np.argmax(ok.astype(np.float32) @ m))])
+    votes = vp_kernels.pixel_votes(vx, vy, xs, ys, ex, ey, mg, p.diag_ratio, p.rerank_pixels, _sines(p).pixel)
+    return int(np.argmax(votes))
 
 
-def _vertical_direction(segs: np.ndarray, w: int, h: int, p: VPParams) -> np.ndarray | None:
-    """The camera-frame direction of the scene's verticals (unit 3-vector), from near-vertical segments
-    (within ``vertical_deg`` of the image's vertical), with a focal length of ``focal_share`` times the
-    width and the principal point at the centre; None if fewer than ``min_segments`` such segments."""
-    sel = np.abs(segs[:, 2]) < math.sin(math.radians(p.vertical_deg))
-    if sel.sum() < p.min_segments:
-        return None
-    x, y, ux, uy, ln = segs[sel, :5].T
-    f = p.focal_share * w
-    ax, ay = x - w / 2.0, y - h / 2.0
-    # each segment's interpretation plane through the camera centre: normal (a) x (direction)
-    n = np.stack([-f * uy, f * ux, ax * uy - ay * ux], 1)
-    n /= np.sqrt((n * n).sum(1))[:, None]
-    wt = ln
-    vdir = None
-    for _ in range(2):  # the direction most orthogonal to the normals, reweighted to the inliers
-        _, _, vecs = cv2.eigen((n * wt[:, None]).T @ n)  # eigenvalues descending (cheaper than eigh)
-        vdir = vecs[2]
-        wt = ln * (np.abs(n @ vdir) < math.sin(math.radians(2.0)))
-        if wt.sum() <= 0:
-            return None
-    return vdir
+def _vertical_direction(cols: np.ndarray, w: int, h: int, p: VPParams) -> np.ndarray | None:
+    """The camera-frame direction of the scene's verticals (unit 3-vector), from the segments (``cols``: their
+    columns, (7, n)) within ``vertical_deg`` of the image's vertical, with a focal length of ``focal_share``
+    times the width and the principal point at the centre; None if fewer than ``min_segments`` such
+    segments. Each segment's interpretation plane through the camera centre has a normal; the verticals are
+    the direction most orthogonal to them, reweighted to the planes within 2 degrees of it."""
+    q = _sines(p)
+    found, vdir = vp_kernels.vertical_direction(cols[0], cols[1], cols[2], cols[3], cols[4], w, h, p.focal_share * w,
+                                                q.vertical, _SIN_2DEG, p.min_segments)
+    return vdir if found else None
 
 
-def _guidelines(v, mx, my, st, share: float = 0.2):
-    """The guidelines through the VP below it, left and right: the outermost direction whose summed gradient
-    (length times contrast of its supports, 3-degree window) is at least ``share`` of the side's strongest."""
-    below = my > v[1]
-    if not below.any():
-        return None, None
-    x, y, w = mx[below], my[below], st[below]
-    ang = np.arctan2(y - v[1], x - v[0])  # direction from the VP: (0, pi) below it; left side > pi/2
-    deg = np.minimum((ang * (180 / math.pi)).astype(np.intp), 179)
-    hist = np.convolve(np.bincount(deg, w, 180), _ONES3, "same")  # 3-degree window
+def _guidelines(v0, v1, mx, my, st, use, share: float = 0.2):
+    """The guidelines through the VP below it, left and right, from the segments where ``use``: the
+    outermost direction whose summed gradient (length times contrast of its supports, 3-degree window) is
+    at least ``share`` of the side's strongest (common/vp_kernels.guideline_angles)."""
+    found, angle, points = vp_kernels.guideline_angles(v0, v1, mx, my, st, use, share)
     out = []
-    for lo, hi in ((90, 180), (0, 90)):  # left (pointing down-left), right
-        part = hist[lo:hi]
-        top = part.max()
-        if top <= 0:
+    for side in range(2):
+        if not found[side]:
             out.append(None)
             continue
-        # the outermost strong direction: tile seams lie inside the floor, the wall's lines below the VP
-        # (skirting) hug the guideline; a short but contrasted wall boundary must beat long seams
-        strong = np.nonzero(part >= share * top)[0]
-        idx = int(strong[-1] if lo == 90 else strong[0])
-        while 0 < idx < len(part) - 1 and part[idx + (1 if lo == 90 else -1)] > part[idx]:
-            idx += 1 if lo == 90 else -1  # climb to that peak's top
-        peak = (lo + idx + 0.5) * (math.pi / 180)
-        near = np.abs(ang - peak) < 1.5 * math.pi / 180
-        wn = w[near]
-        a = float(wn @ ang[near]) / float(wn.sum())
+        a = float(angle[side])
         nx, ny = -math.sin(a), math.cos(a)
-        line = np.array([nx, ny, -(nx * v[0] + ny * v[1])])
-        out.append(GuideLine(line, np.stack([x[near], y[near]], 1), 0.0))
+        out.append(GuideLine(np.array([nx, ny, -(nx * v0 + ny * v1)]), points[side], 0.0))
     return out[0], out[1]
 
 

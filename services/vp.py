@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from vnav.common import vanishing_point as vpm
+from vnav.common import vp_kernels
 from vnav.common.bus import BusConfig, Node, add_bus_arguments
 from vnav.common.errors import VnavError
 from vnav.common.messages import DecodeError, Image, VanishingPoint
@@ -68,6 +69,8 @@ def measure(img_msg: Image, mode: str, principal_of, params: vpm.VPParams = vpm.
 def run(args) -> int:
     cv2.setNumThreads(max(1, args.threads))
     params = params_for_hfov(args.hfov_deg)
+    if args.estimator == "consensus":
+        vp_kernels.compile_all()  # before READY: from the cache in a second, never in the loop
     with Node("vp", BusConfig.from_args(args)) as node:
         pub = node.publisher(node.keys.vision_vp)
         frames = node.latest(node.keys.camera_image, Image)
@@ -110,6 +113,7 @@ def run_tool(args) -> int:
         if not Path(path).is_file():
             raise VnavError(f"{path}: no such file")
     cv2.setNumThreads(1)
+    vp_kernels.compile_all()  # so no image's "ms" includes compiling
     params = params_for_hfov(args.hfov_deg)
     for path in args.images:
         img = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
@@ -218,6 +222,7 @@ def _machine_speed() -> dict:
 
 def bench(args) -> int:
     cv2.setNumThreads(1)
+    vp_kernels.compile_all()
     full = vpm.VPParams(work_width=4096)  # the consensus mode without reducing the image first
     estimators = {m: (lambda img, m=m: vpm.estimate(img, m)) for m in vpm.MODES}
     estimators["consensus_full_res"] = lambda img: vpm.estimate(img, "consensus", full)

@@ -16,6 +16,14 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO.parent / "shared" / "data"
 
 
+def pytest_sessionstart(session):
+    # The VP kernels compile once per checkout (about 20 s), then load from numba's cache: fill it before any
+    # test spawns a vp process that would otherwise compile on its own while a test waits for it.
+    from vnav.common import vp_kernels
+
+    vp_kernels.compile_all()
+
+
 def wait_for(predicate, timeout: float = 5.0, interval: float = 0.02):
     """Poll ``predicate`` until it returns a truthy value (returned) or ``timeout`` passes (None)."""
     end = time.monotonic() + timeout

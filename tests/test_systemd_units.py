@@ -81,6 +81,12 @@ def test_service_is_notify_watched_unprivileged_and_hardened(unit):
     # only the recorder writes, and only its recordings folder
     rw = s.get("ReadWritePaths", "")
     assert rw == (deploy.RECORDINGS if name == "recorder" else "")
+    # the vp process alone has a cache: numba's compiled kernels, where the read-only venv cannot hold them
+    if name == "vp":
+        assert s["CacheDirectory"] == "vnav"
+        assert deploy.unit_environment("vp")["NUMBA_CACHE_DIR"].startswith("/var/cache/vnav/")
+    else:
+        assert "CacheDirectory" not in s
 
 
 def _render_all(dest: Path) -> list[Path]:
@@ -148,4 +154,4 @@ def test_unit_environment_is_what_the_unit_sets():
     env = deploy.unit_environment("router")
     assert env["PYTHONUNBUFFERED"] == "1"
     assert "worker_threads" in env["ZENOH_RUNTIME"]
-    assert deploy.unit_environment("vp") == {"PYTHONUNBUFFERED": "1"}
+    assert deploy.unit_environment("vp") == {"PYTHONUNBUFFERED": "1", "NUMBA_CACHE_DIR": "/var/cache/vnav/numba"}

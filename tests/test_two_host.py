@@ -271,7 +271,9 @@ class Deployment:
                 argv += ["--listen", self.net.robot_local, "--listen", self.net.robot_tls_listen]
             else:
                 argv += ["--connect", self.net.robot_local if host == "robot" else self.net.ws_connect]
-        return self.spawn(host, process, argv, env=deploy.unit_environment(process))  # as systemd sets it
+        env = deploy.unit_environment(process)  # as systemd sets it, but for the compiled-kernel cache:
+        env.pop("NUMBA_CACHE_DIR", None)  # systemd makes that folder; here the session's warm cache is used
+        return self.spawn(host, process, argv, env=env)
 
     def agent(self, host: str, role: str, *extra: str, name: str | None = None,
               identity: str | None = None) -> Path:

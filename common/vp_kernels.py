@@ -1,0 +1,614 @@
+"""Compiled inner loops of the consensus vanishing-point estimator (common/vanishing_point.py). Pure.
+
+Why compiled: at 192x144 an estimate is a few thousand pixels and a few dozen segments, so the numpy version
+spent its time in the overhead of a few hundred small array calls (2-5 us each), not in arithmetic. These
+loops do the same arithmetic in one pass each. They are compiled by numba and cached on disk (beside this
+file, or in ``NUMBA_CACHE_DIR`` where the source folder is read-only, as under systemd): ``compile_all``
+compiles them all once, about 20 s on two cores, and loads them from the cache in well under a second after
+that. ``make venv``, the test session and the vp process call it before any frame arrives.
+
+Every function here is the loop form of a numpy expression that the docstring names; the estimator's module
+doc says what the steps mean.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+_TWO_PI = 2.0 * math.pi
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def edge_pixels(gx, gy, edge_share, edge_min):
+    """The edge pixels of Sobel gradients ``gx, gy`` (int16, H x W), in raster order.
+
+    The L1 magnitude is ``|gx|/8 + |gy|/8``, each rounded half to even and the sum saturated to uint8 (as
+    ``cv2.convertScaleAbs`` and ``cv2.add``); the edges are its strongest ``edge_share`` of pixels, but
+    never below ``edge_min``. Returns (xs, ys, ex, ey, mag): int32, int32, float32, float32, uint8 arrays."""
+    h, w = gx.shape
+    mag = np.empty((h, w), np.uint8)
+    for y in range(h):  # branch-free, so it vectorises
+        for x in range(w):
+            ax = np.abs(np.int32(gx[y, x]))
+            ay = np.abs(np.int32(gy[y, x]))
+            # round half to even of a / 8: add 3, and 1 more when a // 8 is odd
+            qx = min((ax + 3 + ((ax >> 3) & 1)) >> 3, 255)
+            qy = min((ay + 3 + ((ay >> 3) & 1)) >> 3, 255)
+            mag[y, x] = min(qx + qy, 255)
+    # four interleaved histograms: runs of equal values (flat image areas) would stall one counter
+    hist4 = np.zeros((4, 256), np.int64)
+    flat = mag.ravel()
+    n4 = len(flat) // 4 * 4
+    for i in range(0, n4, 4):
+        hist4[0, flat[i]] += 1
+        hist4[1, flat[i + 1]] += 1
+        hist4[2, flat[i + 2]] += 1
+        hist4[3, flat[i + 3]] += 1
+    for i in range(n4, len(flat)):
+        hist4[0, flat[i]] += 1
+    # the lowest threshold t with at most edge_share of the pixels at or above it
+    limit = edge_share * h * w
+    t = 0
+    tail = 0
+    for v in range(255, -1, -1):
+        tail += hist4[0, v] + hist4[1, v] + hist4[2, v] + hist4[3, v]
+        if tail > limit:
+            t = v + 1 if v < 255 else 255
+            break
+    t = max(edge_min, t)
+    n = 0
+    for v in range(t, 256):
+        n += hist4[0, v] + hist4[1, v] + hist4[2, v] + hist4[3, v]
+    xs = np.empty(n, np.int32)
+    ys = np.empty(n, np.int32)
+    ex = np.empty(n, np.float32)
+    ey = np.empty(n, np.float32)
+    mg = np.empty(n, np.uint8)
+    k = 0
+    for y in range(h):
+        for x in range(w):
+            if mag[y, x] >= t:
+                xs[k] = x
+                ys[k] = y
+                ex[k] = gx[y, x]
+                ey[k] = gy[y, x]
+                mg[k] = mag[y, x]
+                k += 1
+    return xs, ys, ex, ey, mg
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _direction(ey, ex):
+    """The angle of (ex, ey) in [0, 2 pi), to about 0.2 degrees (as ``cv2.phase``; no libm call)."""
+    ax, ay = abs(ex), abs(ey)
+    if ax == 0.0 and ay == 0.0:
+        return 0.0
+    if ay <= ax:
+        z = ay / ax
+        a = z * (0.7853981633974483 + 0.273 * (1.0 - z))
+    else:
+        z = ax / ay
+        a = 1.5707963267948966 - z * (0.7853981633974483 + 0.273 * (1.0 - z))
+    if ex < 0:
+        a = math.pi - a
+    if ey < 0:
+        a = _TWO_PI - a
+    return a
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _find(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def line_segments(xs, ys, ex, ey, mg, h, w, nbins, min_len, max_width, min_elongation):
+    """Line supports: connected regions of edge pixels of one gradient-direction bin, as segments.
+    ``nbins`` at most 8.
+
+    Two partitions of the direction circle into ``nbins`` polarity-aware bins, the second shifted by half a
+    bin. In each, a pixel is kept only if every edge pixel among its 8 neighbours has its bin; kept pixels
+    are grouped by 8-connectivity (one raster pass with union-find), regions numbered in the raster order
+    of their first pixel, partition A's before B's. ``xs, ys`` must be in raster order (``edge_pixels``).
+    A region's gradient-weighted moments give its centre, direction (ux, uy), length and width; the
+    segments are the regions at least ``min_len`` long, at most ``max_width`` wide and ``min_elongation``
+    times longer than wide. Returns rows (x, y, ux, uy, length, width, strength = summed magnitude)."""
+    n = len(xs)
+    scale = nbins / _TWO_PI
+    # both partitions' bins in one padded image: A in bits 0-2, B in bits 3-5; -1: no edge
+    binimg = np.full((h + 2, w + 2), -1, np.int8)
+    for k in range(n):
+        a = _direction(ey[k], ex[k]) * scale
+        b0, b1 = int(a), int(a + 0.5)
+        b0 = b0 - nbins if b0 >= nbins else b0
+        b1 = b1 - nbins if b1 >= nbins else b1
+        binimg[ys[k] + 1, xs[k] + 1] = b0 | (b1 << 3)
+    keep = np.empty((2, n), np.bool_)
+    for k in range(n):
+        y, x = ys[k] + 1, xs[k] + 1
+        b = np.int32(binimg[y, x])
+        bad = np.int32(0)
+        for yy in range(y - 1, y + 2):  # branch-free: a neighbour differs if not blank and of another bin
+            for xx in range(x - 1, x + 2):
+                nb = np.int32(binimg[yy, xx])
+                bad |= (nb ^ b) & ~(nb >> 31)
+        keep[0, k] = (bad & 7) == 0
+        keep[1, k] = (bad & 56) == 0
+    # provisional labels in raster order; a region's smallest is its first pixel's, so roots by the
+    # smallest label keep the regions in raster order
+    labimg = np.full((h + 2, w + 2), -1, np.int32)  # padded, -1: not kept (in this partition)
+    parent = np.empty(n + 1, np.int32)
+    label = np.empty(n, np.int32)
+    parts = []  # per partition, its regions' sums (small: a large fresh array costs page faults)
+    for p in range(2):
+        nl = 0
+        for k in range(n):
+            label[k] = -1
+            y, x = ys[k] + 1, xs[k] + 1
+            labimg[y, x] = -1
+            if not keep[p, k]:
+                continue
+            root = -1
+            for nb in range(4):  # the neighbours already seen: W, NW, N, NE
+                j = labimg[y, x - 1] if nb == 0 else labimg[y - 1, x - 2 + nb]
+                if j >= 0:
+                    r = _find(parent, j)
+                    if root < 0:
+                        root = r
+                    elif r != root:
+                        if r < root:
+                            parent[root] = r
+                            root = r
+                        else:
+                            parent[r] = root
+            if root < 0:
+                parent[nl] = nl
+                root = nl
+                nl += 1
+            label[k] = root
+            labimg[y, x] = root
+        for k in range(n):  # partition B starts from a clean image
+            labimg[ys[k] + 1, xs[k] + 1] = -1
+        # final numbers: roots in increasing order
+        final = np.empty(nl, np.int32)
+        nroot = 0
+        for r in range(nl):
+            if parent[r] == r:
+                final[r] = nroot
+                nroot += 1
+        sp = np.zeros((nroot, 6), np.float64)
+        for k in range(n):
+            if label[k] < 0:
+                continue
+            q = final[_find(parent, label[k])]
+            m = np.float64(mg[k])
+            x, y = np.float64(xs[k]), np.float64(ys[k])
+            sp[q, 0] += m
+            sp[q, 1] += m * x
+            sp[q, 2] += m * y
+            sp[q, 3] += m * x * x
+            sp[q, 4] += m * y * y
+            sp[q, 5] += m * x * y
+        parts.append(sp)
+    s = np.concatenate((parts[0], parts[1]))
+    nreg = len(s)
+    # each region's moments: its centre line, direction, length sqrt(12 l1) and width sqrt(12 l2); only
+    # long, thin regions are segments
+    out = np.empty((nreg, 7), np.float64)
+    m = 0
+    for r in range(nreg):
+        c = max(s[r, 0], 1e-9)
+        mx = s[r, 1] / c
+        my = s[r, 2] / c
+        cxx = s[r, 3] / c - mx * mx
+        cyy = s[r, 4] / c - my * my
+        cxy = s[r, 5] / c - mx * my
+        tr = cxx + cyy
+        dd = math.sqrt((cxx - cyy) ** 2 + 4 * cxy * cxy)
+        length = math.sqrt(max(6 * (tr + dd), 0.0))
+        width = math.sqrt(max(6 * (tr - dd), 0.0))
+        if length >= min_len and width <= max_width and length >= min_elongation * width:
+            th = 0.5 * math.atan2(2 * cxy, cxx - cyy)
+            out[m, 0], out[m, 1], out[m, 2], out[m, 3] = mx, my, math.cos(th), math.sin(th)
+            out[m, 4], out[m, 5], out[m, 6] = length, width, s[r, 0]
+            m += 1
+    return out[:m].copy()
+
+
+# ---------------------------------------------------------------------------------------------
+# Consensus over segments (vanishing_point.vp_from_segments). Segments: columns of (mx, my, nx, ny, c, ln)
+# with (nx, ny) the unit normal and c = -(nx mx + ny my).
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _smallest_eigenvector(a):
+    """The unit eigenvector of the smallest eigenvalue of a symmetric 3x3 matrix (cyclic Jacobi)."""
+    m = a.copy()
+    v = np.eye(3)
+    for _ in range(30):
+        off = m[0, 1] ** 2 + m[0, 2] ** 2 + m[1, 2] ** 2
+        if off < 1e-30 * (m[0, 0] ** 2 + m[1, 1] ** 2 + m[2, 2] ** 2 + 1e-300):
+            break
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            if m[p, q] == 0.0:
+                continue
+            theta = (m[q, q] - m[p, p]) / (2.0 * m[p, q])
+            t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + math.sqrt(theta * theta + 1.0))
+            cs = 1.0 / math.sqrt(t * t + 1.0)
+            sn = t * cs
+            for k in range(3):  # m <- J^T m J
+                mkp, mkq = m[k, p], m[k, q]
+                m[k, p] = cs * mkp - sn * mkq
+                m[k, q] = sn * mkp + cs * mkq
+            for k in range(3):
+                mpk, mqk = m[p, k], m[q, k]
+                m[p, k] = cs * mpk - sn * mqk
+                m[q, k] = sn * mpk + cs * mqk
+            for k in range(3):
+                vkp, vkq = v[k, p], v[k, q]
+                v[k, p] = cs * vkp - sn * vkq
+                v[k, q] = sn * vkp + cs * vkq
+    i = 0
+    for k in range(1, 3):
+        if m[k, k] < m[i, i]:
+            i = k
+    out = v[:, i].copy()
+    return out / math.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def vertical_direction(x, y, ux, uy, ln, w, h, f, sin_vertical, sin_inlier, min_segments):
+    """The camera-frame direction of the scene's verticals from the segments within ``asin(sin_vertical)``
+    of the image vertical: the direction most orthogonal to their interpretation planes' normals, reweighted
+    twice to the planes within ``asin(sin_inlier)`` of it. Returns (found, direction)."""
+    n = len(x)
+    sel = np.empty(n, np.int64)
+    k = 0
+    for i in range(n):
+        if abs(ux[i]) < sin_vertical:
+            sel[k] = i
+            k += 1
+    vdir = np.zeros(3)
+    if k < min_segments:
+        return False, vdir
+    nrm = np.empty((k, 3))
+    wt = np.empty(k)
+    for a in range(k):
+        i = sel[a]
+        ax, ay = x[i] - w / 2.0, y[i] - h / 2.0
+        n0, n1, n2 = -f * uy[i], f * ux[i], ax * uy[i] - ay * ux[i]
+        s = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        nrm[a, 0], nrm[a, 1], nrm[a, 2] = n0 / s, n1 / s, n2 / s
+        wt[a] = ln[i]
+    for _ in range(2):
+        m = np.zeros((3, 3))
+        for a in range(k):
+            for r in range(3):
+                for c in range(3):
+                    m[r, c] += wt[a] * nrm[a, r] * nrm[a, c]
+        vdir = _smallest_eigenvector(m)
+        total = 0.0
+        for a in range(k):
+            d = abs(nrm[a, 0] * vdir[0] + nrm[a, 1] * vdir[1] + nrm[a, 2] * vdir[2])
+            wt[a] = ln[sel[a]] if d < sin_inlier else 0.0
+            total += wt[a]
+        if total <= 0:
+            return False, vdir
+    return True, vdir
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def scored_hypotheses(mx, my, ux, uy, ln, u, k, top_pairs, min_pair_sin, w, h, has_vert, vert, focal,
+                      horizon_sin, horizon_keep, score_segments, angle_sin, nbins):
+    """RANSAC hypotheses of the VP and their scores.
+
+    Hypotheses: ``k`` length-weighted random pairs of segments (inverse CDF on the uniform table ``u``) and
+    every pair of the longest ``top_pairs``; pairs closer to parallel than ``asin(min_pair_sin)`` are left
+    out, and so are intersections outside the image. Score: over the longest ``score_segments``, the
+    segments whose lines pass within ``asin(angle_sin)`` of the hypothesis (seen from the segment), their
+    lengths summed per orientation bin (``nbins`` over 180 degrees), summed as square roots. With the
+    verticals' direction known, hypotheses off the horizon (by more than ``asin(horizon_sin)``) score 0,
+    unless that leaves less than ``horizon_keep`` of the best score. Returns (vx, vy, score, crossing): the
+    order is the random pairs' then the top pairs', as drawn; ``crossing`` counts the pairs not parallel."""
+    m = len(mx)
+    nx, ny = -uy, ux
+    c = -(nx * mx + ny * my)
+    cdf = np.cumsum(ln)
+    cdf /= cdf[-1]
+    order = np.argsort(-ln, kind="mergesort")
+    nt = min(top_pairs, m) if top_pairs > 1 else 0
+    total = k + nt * (nt - 1) // 2
+    pi = np.empty(total, np.int64)
+    pj = np.empty(total, np.int64)
+    for a in range(k):
+        pi[a] = min(np.searchsorted(cdf, u[a]), m - 1)
+        pj[a] = min(np.searchsorted(cdf, u[k + a]), m - 1)
+    q = k
+    for a in range(nt):
+        for b in range(a + 1, nt):
+            pi[q] = order[a]
+            pj[q] = order[b]
+            q += 1
+    vx = np.empty(total)
+    vy = np.empty(total)
+    nh = 0
+    crossing = 0
+    for q in range(total):
+        i, j = pi[q], pj[q]
+        vz = nx[i] * ny[j] - ny[i] * nx[j]
+        if not abs(vz) > min_pair_sin:
+            continue
+        crossing += 1
+        x = (ny[i] * c[j] - c[i] * ny[j]) / vz
+        y = (c[i] * nx[j] - nx[i] * c[j]) / vz
+        if 0 <= x <= w - 1 and 0 <= y <= h - 1:
+            vx[nh] = x
+            vy[nh] = y
+            nh += 1
+    vx, vy = vx[:nh], vy[:nh]
+    ns = min(score_segments, m)
+    sc = order[:ns]
+    ob = np.empty(ns, np.int64)
+    for a in range(ns):
+        t = (math.atan2(uy[sc[a]], ux[sc[a]]) + math.pi / 2) % math.pi
+        ob[a] = int(t * (nbins / math.pi)) % nbins
+    s2 = angle_sin * angle_sin
+    score = np.empty(nh)
+    acc = np.empty(nbins)
+    for q in range(nh):
+        acc[:] = 0.0
+        for a in range(ns):
+            i = sc[a]
+            ex, ey = vx[q] - mx[i], vy[q] - my[i]
+            cr = nx[i] * ex + ny[i] * ey
+            if cr * cr < (ex * ex + ey * ey) * s2:
+                acc[ob[a]] += ln[i]
+        s = 0.0
+        for b in range(nbins):
+            s += math.sqrt(acc[b])
+        score[q] = s
+    if has_vert and nh > 0:
+        # the forward VP of a corridor is horizontal: near the horizon that the verticals define
+        best, gated_best = 0.0, 0.0
+        gated = np.empty(nh)
+        for q in range(nh):
+            dx, dy = vx[q] - w / 2.0, vy[q] - h / 2.0
+            elev = abs(dx * vert[0] + dy * vert[1] + focal * vert[2]) / math.sqrt(dx * dx + dy * dy + focal * focal)
+            gated[q] = score[q] if elev < horizon_sin else 0.0
+            best = max(best, score[q])
+            gated_best = max(gated_best, gated[q])
+        if gated_best > 0 and gated_best >= horizon_keep * best:
+            score = gated
+    return vx, vy, score, crossing
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def refine_many(vx, vy, mx, my, nx, ny, c, ln, sin_tol):
+    """One weighted least-squares step for each hypothesis: the lines of the segments pointing at it
+    (within ``asin(sin_tol)``), weighted ``length^2 / distance^2``; a singular system keeps the hypothesis."""
+    n = len(vx)
+    ox, oy = vx.copy(), vy.copy()
+    s2 = sin_tol * sin_tol
+    for q in range(n):
+        s00 = s01 = s11 = b0 = b1 = 0.0
+        for i in range(len(mx)):
+            ddx, ddy = vx[q] - mx[i], vy[q] - my[i]
+            d2 = ddx * ddx + ddy * ddy + 1.0
+            rr = nx[i] * ddx + ny[i] * ddy
+            if rr * rr < s2 * d2:
+                wt = ln[i] * ln[i] / d2
+                s00 += wt * nx[i] * nx[i]
+                s01 += wt * nx[i] * ny[i]
+                s11 += wt * ny[i] * ny[i]
+                b0 -= wt * nx[i] * c[i]
+                b1 -= wt * ny[i] * c[i]
+        det = s00 * s11 - s01 * s01
+        if det > 1e-9 * max(s00 * s11, 1e-300):
+            ox[q] = (s11 * b0 - s01 * b1) / det
+            oy[q] = (s00 * b1 - s01 * b0) / det
+    return ox, oy
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def pixel_votes(vx, vy, xs, ys, ex, ey, mg, diag_ratio, max_pixels, sin_tol):
+    """Per hypothesis, the summed gradient magnitude of the diagonal edge pixels (each gradient component at
+    least ``diag_ratio`` of ``|gx|+|gy|``; every ``len // max_pixels``-th of them) whose edge points at it
+    within ``asin(sin_tol)``, at least 4 pixels away."""
+    n = len(xs)
+    idx = np.empty(n, np.int64)
+    k = 0
+    for i in range(n):
+        ax, ay = abs(ex[i]), abs(ey[i])
+        lim = (ax + ay) * np.float32(diag_ratio)
+        if ax >= lim and ay >= lim:
+            idx[k] = i
+            k += 1
+    step = max(1, k // max_pixels)
+    s2 = sin_tol * sin_tol
+    votes = np.zeros(len(vx))
+    for q in range(len(vx)):
+        v = 0.0
+        for a in range(0, k, step):
+            i = idx[a]
+            dx, dy = vx[q] - xs[i], vy[q] - ys[i]
+            gx, gy = np.float64(ex[i]), np.float64(ey[i])
+            dot = dx * gx + dy * gy  # the gradient is normal to the edge: 0 when the edge points at it
+            d2 = dx * dx + dy * dy
+            if d2 > 16.0 and dot * dot < d2 * s2 * (gx * gx + gy * gy):
+                v += mg[i]
+        votes[q] = v
+    return votes
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def pair_support(mx, my, ux, uy, ln, v0, v1, vert, w, h, f, s2, sin_vertical):
+    """For the Manhattan check's usual case: over the segments that are not near-vertical, their summed
+    length, and the summed length of those pointing (within ``asin(sqrt(s2))``) at the forward VP (v0, v1)
+    or at its lateral partner, the image of ``vert x forward``. Returns (total, support, count)."""
+    d1x, d1y = v0 - w / 2.0, v1 - h / 2.0
+    d3x, d3y = vert[1] * f - vert[2] * d1y, vert[2] * d1x - vert[0] * f
+    d3z = vert[0] * d1y - vert[1] * d1x
+    x0, x1, x2 = f * d3x + w / 2.0 * d3z, f * d3y + h / 2.0 * d3z, d3z
+    total = support = 0.0
+    count = 0
+    for i in range(len(mx)):
+        if abs(ux[i]) < sin_vertical:
+            continue
+        count += 1
+        total += ln[i]
+        nx, ny = -uy[i], ux[i]
+        ex, ey = v0 - mx[i], v1 - my[i]
+        num = nx * ex + ny * ey
+        hit = num * num < s2 * (ex * ex + ey * ey)
+        if not hit:
+            ex, ey = x0 - mx[i] * x2, x1 - my[i] * x2
+            num = nx * ex + ny * ey
+            hit = num * num < s2 * (ex * ex + ey * ey)
+        if hit:
+            support += ln[i]
+    return total, support, count
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def refine_vp(v0, v1, mx, my, ux, uy, ln, sin_tols):
+    """Iterated weighted least squares on the lines of the segments pointing at (v0, v1), one iteration per
+    tolerance (``sin_tols``), weights ``length^2 / distance^2``. Returns (v0, v1, var_x, var_y, has_cov,
+    inliers, spread): the covariance ``s^2 (A^T W A)^-1``, and the spread of the inliers' directions (the
+    sine of the angle between two equal bundles)."""
+    m = len(mx)
+    nx, ny = -uy, ux
+    c = -(nx * mx + ny * my)
+    inl = np.zeros(m, np.bool_)
+    var_x = var_y = 0.0
+    has_cov = False
+    for it in range(len(sin_tols)):
+        st2 = sin_tols[it] * sin_tols[it]
+        s00 = s01 = s02 = s11 = s12 = s22 = 0.0
+        n_in = 0
+        for i in range(m):
+            ddx, ddy = v0 - mx[i], v1 - my[i]
+            d2 = ddx * ddx + ddy * ddy + 1.0
+            rr = nx[i] * ddx + ny[i] * ddy
+            inl[i] = rr * rr < st2 * d2
+            if inl[i]:
+                n_in += 1
+                wt = ln[i] * ln[i] / d2
+                s00 += wt * nx[i] * nx[i]
+                s01 += wt * nx[i] * ny[i]
+                s02 += wt * nx[i] * c[i]
+                s11 += wt * ny[i] * ny[i]
+                s12 += wt * ny[i] * c[i]
+                s22 += wt * c[i] * c[i]
+        if n_in < 2:
+            break
+        det = s00 * s11 - s01 * s01
+        if det <= 1e-12 * max(s00 * s11, 1e-300):
+            break
+        b0, b1 = -s02, -s12
+        v0, v1 = (s11 * b0 - s01 * b1) / det, (s00 * b1 - s01 * b0) / det
+        ssr = s00 * v0 * v0 + 2 * s01 * v0 * v1 + s11 * v1 * v1 + 2 * (s02 * v0 + s12 * v1) + s22
+        s2r = max(ssr, 0.0) / max(n_in - 2, 1)
+        var_x, var_y, has_cov = s2r * s11 / det, s2r * s00 / det, True
+    sw = sc2 = ss2 = 0.0
+    for i in range(m):
+        if inl[i]:
+            sw += ln[i]
+            sc2 += ln[i] * (2 * ux[i] * ux[i] - 1)
+            ss2 += ln[i] * (2 * ux[i] * uy[i])
+    res = math.sqrt(sc2 * sc2 + ss2 * ss2) / sw if sw > 0 else 1.0
+    return v0, v1, var_x, var_y, has_cov, inl, math.sqrt(max(0.0, 1.0 - res * res))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def guideline_angles(v0, v1, mx, my, st, use, share):
+    """The guidelines through the VP below it, left and right, among the segments where ``use``: the
+    outermost direction (1-degree bins from the VP, 3-degree window, weighted by strength) with at least
+    ``share`` of the side's strongest, climbed to its peak; the line is the weighted mean direction of the
+    segments within 1.5 degrees of that peak. Returns (found, angle, points (k, 2) of those segments' centres),
+    each for left, then right."""
+    m = len(mx)
+    ang = np.zeros(m)
+    below = np.zeros(m, np.bool_)
+    raw = np.zeros(180)
+    for i in range(m):
+        if use[i] and my[i] > v1:
+            below[i] = True
+            ang[i] = math.atan2(my[i] - v1, mx[i] - v0)
+            raw[min(int(ang[i] * (180 / math.pi)), 179)] += st[i]
+    hist = np.zeros(180)
+    for b in range(180):
+        hist[b] = raw[b] + (raw[b - 1] if b > 0 else 0.0) + (raw[b + 1] if b < 179 else 0.0)
+    found = np.zeros(2, np.bool_)
+    angle = np.zeros(2)
+    points = []
+    for side in range(2):
+        lo = 90 if side == 0 else 0  # left (pointing down-left), right
+        top = 0.0
+        for b in range(lo, lo + 90):
+            top = max(top, hist[b])
+        if top <= 0:
+            points.append(np.zeros((0, 2)))
+            continue
+        # the outermost strong direction: tile seams lie inside the floor, the wall's lines below the VP
+        # (skirting) hug the guideline; a short but contrasted wall boundary must beat long seams
+        idx = -1
+        for b in range(90):
+            if hist[lo + b] >= share * top:
+                if side == 0 or idx < 0:
+                    idx = b
+                    if side == 1:
+                        break
+        step = 1 if side == 0 else -1
+        while 0 < idx < 89 and hist[lo + idx + step] > hist[lo + idx]:
+            idx += step  # climb to that peak's top
+        peak = (lo + idx + 0.5) * (math.pi / 180)
+        sw = sa = 0.0
+        near = np.zeros(m, np.bool_)
+        count = 0
+        for i in range(m):
+            if below[i] and abs(ang[i] - peak) < 1.5 * math.pi / 180:
+                near[i] = True
+                count += 1
+                sw += st[i]
+                sa += st[i] * ang[i]
+        pts = np.empty((count, 2))
+        k = 0
+        for i in range(m):
+            if near[i]:
+                pts[k, 0], pts[k, 1] = mx[i], my[i]
+                k += 1
+        points.append(pts)
+        if sw > 0:
+            found[side] = True
+            angle[side] = sa / sw
+    return found, angle, points
+
+
+def compile_all() -> None:
+    """Compile (or load from the cache) every kernel for the argument types the estimator passes."""
+    f8 = np.linspace(1.0, 8.0, 8)
+    i4 = np.arange(8, dtype=np.int32)
+    f4 = np.linspace(-4.0, 4.0, 8).astype(np.float32)
+    g = np.arange(64, dtype=np.int16).reshape(8, 8)
+    xs, ys, ex, ey, mg = edge_pixels(g, g.T.copy(), 0.12, 6)
+    line_segments(xs, ys, ex, ey, mg, 8, 8, 8, 8.0, 6.0, 4.0)
+    line_segments(i4, i4, f4, f4, i4.astype(np.uint8), 8, 8, 8, 8.0, 6.0, 4.0)
+    vert = np.array([0.0, 1.0, 0.0])
+    vertical_direction(f8, f8, f8 / 9, f8 / 9, f8, 8, 8, 8.0, 0.3, 0.03, 4)
+    scored_hypotheses(f8, f8[::-1].copy(), f8 / 9, f8[::-1] / 9, f8, f8 / 9, 4, 4, 0.08, 8, 8, True, vert, 8.0,
+                      0.05, 0.5, 8, 0.03, 12)
+    refine_many(f8, f8, f8, f8, f8, f8, f8, f8, 0.03)
+    pixel_votes(f8, f8, i4, i4, f4, f4, i4.astype(np.uint8), 0.2, 1500, 0.07)
+    pair_support(f8, f8, f8 / 9, f8 / 9, f8, 1.0, 2.0, vert, 8, 8, 8.0, 0.0003, 0.3)
+    refine_vp(1.0, 2.0, f8, f8[::-1].copy(), f8 / 9, f8 / 9, f8, np.array([0.03, 0.03, 0.02]))
+    guideline_angles(1.0, 2.0, f8, f8, f8, np.ones(8, np.bool_), 0.2)
+
+
+if __name__ == "__main__":  # python -m vnav.common.vp_kernels: fill the cache (make venv does)
+    compile_all()
