@@ -454,8 +454,7 @@ def line_supports(g: np.ndarray, p: VPParams = DEFAULT_PARAMS, pixels: list | No
         pixels.append((xs, ys, ex, ey, mg))
     if len(xs) == 0:
         return np.zeros((0, 7))
-    return vp_kernels.line_segments(xs, ys, ex, ey, mg, h, w, 8, p.seg_min_len, p.seg_max_width,
-                                    p.seg_min_elongation)
+    return vp_kernels.line_segments(xs, ys, ex, ey, mg, h, w, p.seg_min_len, p.seg_max_width, p.seg_min_elongation)
 
 
 def _consensus(g: np.ndarray, p: VPParams, cx: float, cy: float) -> VPResult:
@@ -483,7 +482,7 @@ def vp_from_segments(segs: np.ndarray, w: int, h: int, p: VPParams = DEFAULT_PAR
     vert = _vertical_direction(cols, w, h, p)
     # |sin 2 theta|: 0 for horizontal and vertical segments, the other two Manhattan directions
     keep = np.abs(2 * cols[2] * cols[3]) > q.axis_excl
-    mx, my, ux, uy, ln, _, st = sel = cols[:, keep]
+    mx, my, ux, uy, ln, _, st = sel = np.ascontiguousarray(cols[:, keep])  # C rows: the kernels' compiled types
     m = sel.shape[1]
     if m < p.min_segments:
         return _invalid("too_few_points", support=m)
@@ -554,17 +553,20 @@ class _Sines:
     refine: np.ndarray  # the refinement's tolerances: two passes at angle_tol_deg, a last at 3/4 of it
 
 
-_SINES: dict[VPParams, _Sines] = {}
+_SINES: dict[int, tuple[VPParams, _Sines]] = {}
 
 
 def _sines(p: VPParams) -> _Sines:
-    if p not in _SINES:
-        def s(deg):
-            return math.sin(math.radians(deg))
-        _SINES[p] = _Sines(s(2 * p.axis_excl_deg), s(p.min_pair_angle_deg), s(p.horizon_tol_deg), s(p.angle_tol_deg),
-                           s(p.vertical_deg), s(p.manhattan_tol_deg), s(p.pixel_tol_deg),
-                           np.sin(np.radians(p.angle_tol_deg * np.array([1.0, 1.0, 0.75]))))
-    return _SINES[p]
+    hit = _SINES.get(id(p))  # by identity: hashing a VPParams (45 fields) costs more than the lookup saves
+    if hit is not None and hit[0] is p:
+        return hit[1]
+
+    def s(deg):
+        return math.sin(math.radians(deg))
+    _SINES[id(p)] = (p, _Sines(s(2 * p.axis_excl_deg), s(p.min_pair_angle_deg), s(p.horizon_tol_deg),
+                               s(p.angle_tol_deg), s(p.vertical_deg), s(p.manhattan_tol_deg), s(p.pixel_tol_deg),
+                               np.sin(np.radians(p.angle_tol_deg * np.array([1.0, 1.0, 0.75])))))
+    return _SINES[id(p)][1]
 
 
 def _pointing_at(v0, v1, mx, my, ux, uy, tol_deg: float) -> np.ndarray:
@@ -607,7 +609,7 @@ def _manhattan_check(cols, vert, v, w, h, p: VPParams) -> VPResult | None:
     if count < p.min_segments or total <= p.manhattan_ratio * mine:  # nothing could explain enough more
         return None
     sel = np.abs(cols[2]) >= q.vertical
-    mx, my, ux, uy, ln = cols[:5, sel]
+    mx, my, ux, uy, ln = np.ascontiguousarray(cols[:5, sel])
     nx, ny = -uy, ux
     c = -(nx * mx + ny * my)
     z = np.array([0.0, 0.0, 1.0])
@@ -712,7 +714,7 @@ def _guidelines(v0, v1, mx, my, st, use, share: float = 0.2):
     """The guidelines through the VP below it, left and right, from the segments where ``use``: the
     outermost direction whose summed gradient (length times contrast of its supports, 3-degree window) is
     at least ``share`` of the side's strongest (common/vp_kernels.guideline_angles)."""
-    found, angle, points = vp_kernels.guideline_angles(v0, v1, mx, my, st, use, share)
+    found, angle, *points = vp_kernels.guideline_angles(v0, v1, mx, my, st, use, share)
     out = []
     for side in range(2):
         if not found[side]:

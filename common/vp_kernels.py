@@ -18,8 +18,6 @@ import math
 import numpy as np
 from numba import njit
 
-_TWO_PI = 2.0 * math.pi
-
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def edge_pixels(gx, gy, edge_share, edge_min):
@@ -30,7 +28,7 @@ def edge_pixels(gx, gy, edge_share, edge_min):
     never below ``edge_min``. Returns (xs, ys, ex, ey, mag): int32, int32, float32, float32, uint8 arrays."""
     h, w = gx.shape
     mag = np.empty((h, w), np.uint8)
-    for y in range(h):  # branch-free, so it vectorises
+    for y in range(h):  # branch-free
         for x in range(w):
             ax = np.abs(np.int32(gx[y, x]))
             ay = np.abs(np.int32(gy[y, x]))
@@ -80,23 +78,25 @@ def edge_pixels(gx, gy, edge_share, edge_min):
     return xs, ys, ex, ey, mg
 
 
+_TAN_22_5 = math.tan(math.pi / 8)
+
+
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _direction(ey, ex):
-    """The angle of (ex, ey) in [0, 2 pi), to about 0.2 degrees (as ``cv2.phase``; no libm call)."""
-    ax, ay = abs(ex), abs(ey)
-    if ax == 0.0 and ay == 0.0:
-        return 0.0
-    if ay <= ax:
-        z = ay / ax
-        a = z * (0.7853981633974483 + 0.273 * (1.0 - z))
+def _octant_bins(ex, ey):
+    """The direction bins of a gradient (ex, ey), not zero: ``floor(angle / 45 deg)`` and
+    ``round(angle / 45 deg) mod 8``, angle in [0, 360), by comparisons (no atan2, no division)."""
+    # the quadrant, and the vector turned into the first one
+    if ey >= 0 and ex > 0:
+        q, u, v = 0, ex, ey
+    elif ex <= 0 and ey > 0:
+        q, u, v = 1, ey, -ex
+    elif ey <= 0 and ex < 0:
+        q, u, v = 2, -ex, -ey
     else:
-        z = ax / ay
-        a = 1.5707963267948966 - z * (0.7853981633974483 + 0.273 * (1.0 - z))
-    if ex < 0:
-        a = math.pi - a
-    if ey < 0:
-        a = _TWO_PI - a
-    return a
+        q, u, v = 3, -ey, ex
+    a = 2 * q + (1 if v >= u else 0)
+    sub = 0 if v < _TAN_22_5 * u else (1 if u > _TAN_22_5 * v else 2)
+    return a, (2 * q + sub) & 7
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -108,26 +108,21 @@ def _find(parent, i):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def line_segments(xs, ys, ex, ey, mg, h, w, nbins, min_len, max_width, min_elongation):
+def line_segments(xs, ys, ex, ey, mg, h, w, min_len, max_width, min_elongation):
     """Line supports: connected regions of edge pixels of one gradient-direction bin, as segments.
-    ``nbins`` at most 8.
 
-    Two partitions of the direction circle into ``nbins`` polarity-aware bins, the second shifted by half a
-    bin. In each, a pixel is kept only if every edge pixel among its 8 neighbours has its bin; kept pixels
-    are grouped by 8-connectivity (one raster pass with union-find), regions numbered in the raster order
+    Two partitions of the direction circle into 8 polarity-aware bins of 45 degrees, the second shifted by
+    half a bin. In each, a pixel is kept only if every edge pixel among its 8 neighbours has its bin; kept pixels
+    are grouped by 8-connectivity (one raster pass, Wu's union-find), regions numbered in the raster order
     of their first pixel, partition A's before B's. ``xs, ys`` must be in raster order (``edge_pixels``).
     A region's gradient-weighted moments give its centre, direction (ux, uy), length and width; the
     segments are the regions at least ``min_len`` long, at most ``max_width`` wide and ``min_elongation``
     times longer than wide. Returns rows (x, y, ux, uy, length, width, strength = summed magnitude)."""
     n = len(xs)
-    scale = nbins / _TWO_PI
     # both partitions' bins in one padded image: A in bits 0-2, B in bits 3-5; -1: no edge
     binimg = np.full((h + 2, w + 2), -1, np.int8)
     for k in range(n):
-        a = _direction(ey[k], ex[k]) * scale
-        b0, b1 = int(a), int(a + 0.5)
-        b0 = b0 - nbins if b0 >= nbins else b0
-        b1 = b1 - nbins if b1 >= nbins else b1
+        b0, b1 = _octant_bins(ex[k], ey[k])
         binimg[ys[k] + 1, xs[k] + 1] = b0 | (b1 << 3)
     keep = np.empty((2, n), np.bool_)
     for k in range(n):
@@ -151,30 +146,35 @@ def line_segments(xs, ys, ex, ey, mg, h, w, nbins, min_len, max_width, min_elong
         for k in range(n):
             label[k] = -1
             y, x = ys[k] + 1, xs[k] + 1
-            labimg[y, x] = -1
+            labimg[y, x] = -1  # partition A's label, for B (its neighbours above were relabelled first)
             if not keep[p, k]:
                 continue
-            root = -1
-            for nb in range(4):  # the neighbours already seen: W, NW, N, NE
-                j = labimg[y, x - 1] if nb == 0 else labimg[y - 1, x - 2 + nb]
-                if j >= 0:
-                    r = _find(parent, j)
-                    if root < 0:
-                        root = r
-                    elif r != root:
-                        if r < root:
-                            parent[root] = r
-                            root = r
-                        else:
-                            parent[r] = root
-            if root < 0:
-                parent[nl] = nl
-                root = nl
-                nl += 1
+            # the neighbours already seen (Wu's decision tree: N touches W, NW and NE, which were joined to
+            # it when they, or it, were labelled; only NE with NW or W can be two regions still)
+            nn = labimg[y - 1, x]
+            if nn >= 0:
+                root = nn
+            else:
+                ne, nw, ww = labimg[y - 1, x + 1], labimg[y - 1, x - 1], labimg[y, x - 1]
+                if ne >= 0:
+                    other = nw if nw >= 0 else ww
+                    root = ne
+                    if other >= 0:
+                        ra, rb = _find(parent, ne), _find(parent, other)
+                        if ra < rb:
+                            parent[rb] = ra
+                        elif rb < ra:
+                            parent[ra] = rb
+                elif nw >= 0:
+                    root = nw
+                elif ww >= 0:
+                    root = ww
+                else:
+                    parent[nl] = nl
+                    root = nl
+                    nl += 1
             label[k] = root
             labimg[y, x] = root
-        for k in range(n):  # partition B starts from a clean image
-            labimg[ys[k] + 1, xs[k] + 1] = -1
         # final numbers: roots in increasing order
         final = np.empty(nl, np.int32)
         nroot = 0
@@ -359,16 +359,18 @@ def scored_hypotheses(mx, my, ux, uy, ln, u, k, top_pairs, min_pair_sin, w, h, h
         t = (math.atan2(uy[sc[a]], ux[sc[a]]) + math.pi / 2) % math.pi
         ob[a] = int(t * (nbins / math.pi)) % nbins
     s2 = angle_sin * angle_sin
+    smx, smy, snx, sny, sln = np.empty(ns), np.empty(ns), np.empty(ns), np.empty(ns), np.empty(ns)
+    for a in range(ns):
+        i = sc[a]
+        smx[a], smy[a], snx[a], sny[a], sln[a] = mx[i], my[i], nx[i], ny[i], ln[i]
     score = np.empty(nh)
     acc = np.empty(nbins)
     for q in range(nh):
         acc[:] = 0.0
         for a in range(ns):
-            i = sc[a]
-            ex, ey = vx[q] - mx[i], vy[q] - my[i]
-            cr = nx[i] * ex + ny[i] * ey
-            if cr * cr < (ex * ex + ey * ey) * s2:
-                acc[ob[a]] += ln[i]
+            ex, ey = vx[q] - smx[a], vy[q] - smy[a]
+            cr = snx[a] * ex + sny[a] * ey
+            acc[ob[a]] += sln[a] if cr * cr < (ex * ex + ey * ey) * s2 else 0.0
         s = 0.0
         for b in range(nbins):
             s += math.sqrt(acc[b])
@@ -430,18 +432,26 @@ def pixel_votes(vx, vy, xs, ys, ex, ey, mg, diag_ratio, max_pixels, sin_tol):
             idx[k] = i
             k += 1
     step = max(1, k // max_pixels)
+    # the chosen pixels gathered into contiguous arrays, so the loop over them below is branch-free
+    np_ = (k + step - 1) // step
+    px, py, pgx, pgy, plim, pm = (np.empty(np_), np.empty(np_), np.empty(np_), np.empty(np_), np.empty(np_),
+                                  np.empty(np_))
     s2 = sin_tol * sin_tol
+    for b in range(np_):
+        i = idx[b * step]
+        px[b], py[b] = xs[i], ys[i]
+        gx, gy = np.float64(ex[i]), np.float64(ey[i])
+        pgx[b], pgy[b] = gx, gy
+        plim[b] = s2 * (gx * gx + gy * gy)
+        pm[b] = mg[i]
     votes = np.zeros(len(vx))
     for q in range(len(vx)):
         v = 0.0
-        for a in range(0, k, step):
-            i = idx[a]
-            dx, dy = vx[q] - xs[i], vy[q] - ys[i]
-            gx, gy = np.float64(ex[i]), np.float64(ey[i])
-            dot = dx * gx + dy * gy  # the gradient is normal to the edge: 0 when the edge points at it
+        for b in range(np_):
+            dx, dy = vx[q] - px[b], vy[q] - py[b]
+            dot = dx * pgx[b] + dy * pgy[b]  # the gradient is normal to the edge: 0 when the edge points at it
             d2 = dx * dx + dy * dy
-            if d2 > 16.0 and dot * dot < d2 * s2 * (gx * gx + gy * gy):
-                v += mg[i]
+            v += pm[b] if (d2 > 16.0) & (dot * dot < d2 * plim[b]) else 0.0
         votes[q] = v
     return votes
 
@@ -530,8 +540,8 @@ def guideline_angles(v0, v1, mx, my, st, use, share):
     """The guidelines through the VP below it, left and right, among the segments where ``use``: the
     outermost direction (1-degree bins from the VP, 3-degree window, weighted by strength) with at least
     ``share`` of the side's strongest, climbed to its peak; the line is the weighted mean direction of the
-    segments within 1.5 degrees of that peak. Returns (found, angle, points (k, 2) of those segments' centres),
-    each for left, then right."""
+    segments within 1.5 degrees of that peak. Returns (found, angle) for left and
+    right, and the left's and the right's points (k, 2): those segments' centres."""
     m = len(mx)
     ang = np.zeros(m)
     below = np.zeros(m, np.bool_)
@@ -546,14 +556,13 @@ def guideline_angles(v0, v1, mx, my, st, use, share):
         hist[b] = raw[b] + (raw[b - 1] if b > 0 else 0.0) + (raw[b + 1] if b < 179 else 0.0)
     found = np.zeros(2, np.bool_)
     angle = np.zeros(2)
-    points = []
+    left = right = np.zeros((0, 2))
     for side in range(2):
         lo = 90 if side == 0 else 0  # left (pointing down-left), right
         top = 0.0
         for b in range(lo, lo + 90):
             top = max(top, hist[b])
         if top <= 0:
-            points.append(np.zeros((0, 2)))
             continue
         # the outermost strong direction: tile seams lie inside the floor, the wall's lines below the VP
         # (skirting) hug the guideline; a short but contrasted wall boundary must beat long seams
@@ -583,11 +592,14 @@ def guideline_angles(v0, v1, mx, my, st, use, share):
             if near[i]:
                 pts[k, 0], pts[k, 1] = mx[i], my[i]
                 k += 1
-        points.append(pts)
+        if side == 0:
+            left = pts
+        else:
+            right = pts
         if sw > 0:
             found[side] = True
             angle[side] = sa / sw
-    return found, angle, points
+    return found, angle, left, right
 
 
 def compile_all() -> None:
@@ -597,8 +609,8 @@ def compile_all() -> None:
     f4 = np.linspace(-4.0, 4.0, 8).astype(np.float32)
     g = np.arange(64, dtype=np.int16).reshape(8, 8)
     xs, ys, ex, ey, mg = edge_pixels(g, g.T.copy(), 0.12, 6)
-    line_segments(xs, ys, ex, ey, mg, 8, 8, 8, 8.0, 6.0, 4.0)
-    line_segments(i4, i4, f4, f4, i4.astype(np.uint8), 8, 8, 8, 8.0, 6.0, 4.0)
+    line_segments(xs, ys, ex, ey, mg, 8, 8, 8.0, 6.0, 4.0)
+    line_segments(i4, i4, f4, f4, i4.astype(np.uint8), 8, 8, 8.0, 6.0, 4.0)
     vert = np.array([0.0, 1.0, 0.0])
     vertical_direction(f8, f8, f8 / 9, f8 / 9, f8, 8, 8, 8.0, 0.3, 0.03, 4)
     scored_hypotheses(f8, f8[::-1].copy(), f8 / 9, f8[::-1] / 9, f8, f8 / 9, 4, 4, 0.08, 8, 8, True, vert, 8.0,
