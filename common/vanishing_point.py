@@ -480,9 +480,7 @@ def vp_from_segments(segs: np.ndarray, w: int, h: int, p: VPParams = DEFAULT_PAR
     cols = np.ascontiguousarray(segs.T)  # (7, n): each column of the segments contiguous, for the kernels
     q = _sines(p)
     vert = _vertical_direction(cols, w, h, p)
-    # |sin 2 theta|: 0 for horizontal and vertical segments, the other two Manhattan directions
-    keep = np.abs(2 * cols[2] * cols[3]) > q.axis_excl
-    mx, my, ux, uy, ln, _, st = sel = np.ascontiguousarray(cols[:, keep])  # C rows: the kernels' compiled types
+    mx, my, ux, uy, ln, _, st = sel = vp_kernels.oblique_columns(cols, q.axis_excl)
     m = sel.shape[1]
     if m < p.min_segments:
         return _invalid("too_few_points", support=m)
@@ -494,26 +492,14 @@ def vp_from_segments(segs: np.ndarray, w: int, h: int, p: VPParams = DEFAULT_PAR
         return _invalid("parallel_lines", support=m)
     if len(vx) == 0:
         return _invalid("implausible", support=m)
-    best = int(np.argmax(score))
-    if pixels is not None and len(vx) > 1:
-        # the best few, each moved to its own least-squares optimum first (an intersection of two short
-        # segments lands pixels off the VP it belongs to), then re-ranked by the edge pixels
-        top = np.argsort(-score)[:p.rerank]
-        top = top[score[top] > 0]
-        if len(top) > 1 and p.rerank_margin > 0:
-            # unambiguous: no hypothesis away from the best comes near its score
-            far = np.hypot(vx[top] - vx[top[0]], vy[top] - vy[top[0]]) > p.rerank_near_px
-            if not far.any() or score[top][far].max() < p.rerank_margin * score[top[0]]:
-                top = top[:1]
-        if len(top) > 1:
-            nx, ny = -uy, ux
-            c = -(nx * mx + ny * my)
-            rx, ry = vx[top], vy[top]
-            for _ in range(2):
-                rx, ry = vp_kernels.refine_many(rx, ry, mx, my, nx, ny, c, ln, q.angle)
-            vx, vy = rx, ry
-            best = _rerank(vx, vy, pixels, p)
-    v0, v1 = float(vx[best]), float(vy[best])
+    if pixels is not None and len(vx) > 1:  # the best few re-ranked by the edge pixels, if ambiguous
+        xs, ys, ex, ey, mg = pixels
+        v0, v1 = vp_kernels.reranked_best(vx, vy, score, p.rerank, p.rerank_margin, p.rerank_near_px, mx, my, ux,
+                                          uy, ln, q.angle, xs, ys, ex, ey, mg, p.diag_ratio, p.rerank_pixels,
+                                          q.pixel)
+    else:
+        best = int(np.argmax(score))
+        v0, v1 = float(vx[best]), float(vy[best])
     if vert is not None and p.manhattan_ratio > 0:
         alt = _manhattan_check(cols, vert, (v0, v1), w, h, p)
         if alt is not None:
@@ -686,16 +672,6 @@ def _manhattan_check(cols, vert, v, w, h, p: VPParams) -> VPResult | None:
     loose = _pointing_at(v0, v1, mx, my, ux, uy, 3 * p.angle_tol_deg)
     r.left, r.right = _guidelines(v0, v1, mx, my, cols[6, sel], loose)
     return _check(r, w, h, p, 1.0)
-
-
-def _rerank(vx, vy, pixels, p: VPParams) -> int:
-    """Among the hypotheses (the best few, refined), the one whose rays agree with the most gradient: every
-    diagonal edge pixel whose edge points at it (within ``pixel_tol_deg``) adds its gradient magnitude. Few,
-    short segments (small images) leave the segment score ambiguous; the pixels of every guideline still
-    vote."""
-    xs, ys, ex, ey, mg = pixels
-    votes = vp_kernels.pixel_votes(vx, vy, xs, ys, ex, ey, mg, p.diag_ratio, p.rerank_pixels, _sines(p).pixel)
-    return int(np.argmax(votes))
 
 
 def _vertical_direction(cols: np.ndarray, w: int, h: int, p: VPParams) -> np.ndarray | None:

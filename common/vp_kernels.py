@@ -84,19 +84,17 @@ _TAN_22_5 = math.tan(math.pi / 8)
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _octant_bins(ex, ey):
     """The direction bins of a gradient (ex, ey), not zero: ``floor(angle / 45 deg)`` and
-    ``round(angle / 45 deg) mod 8``, angle in [0, 360), by comparisons (no atan2, no division)."""
-    # the quadrant, and the vector turned into the first one
-    if ey >= 0 and ex > 0:
-        q, u, v = 0, ex, ey
-    elif ex <= 0 and ey > 0:
-        q, u, v = 1, ey, -ex
-    elif ey <= 0 and ex < 0:
-        q, u, v = 2, -ex, -ey
-    else:
-        q, u, v = 3, -ey, ex
-    a = 2 * q + (1 if v >= u else 0)
-    sub = 0 if v < _TAN_22_5 * u else (1 if u > _TAN_22_5 * v else 2)
-    return a, (2 * q + sub) & 7
+    ``round(angle / 45 deg) mod 8``, angle in [0, 360), by comparisons and selects (no atan2, no division,
+    no branch: gradient directions are random, so branches would mispredict)."""
+    lower = (ey < 0) | ((ey == 0) & (ex < 0))  # angle in [180, 360): turn by 180 degrees
+    sg = np.float32(1 - 2 * lower)
+    x1, y1 = ex * sg, ey * sg
+    second = x1 <= 0  # angle in [90, 180): turn by -90 degrees
+    u = y1 if second else x1
+    v = -x1 if second else y1
+    o = 4 * lower + 2 * second  # now angle - o * 45 deg is in [0, 90)
+    sub = np.int64(v >= _TAN_22_5 * u) + np.int64(u <= _TAN_22_5 * v)
+    return o + np.int64(v >= u), (o + sub) & 7
 
 
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
@@ -457,6 +455,58 @@ def pixel_votes(vx, vy, xs, ys, ex, ey, mg, diag_ratio, max_pixels, sin_tol):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def oblique_columns(cols, sin_axis):
+    """The columns (7, m) of the segments of ``cols`` (7, n) that are neither near-horizontal nor
+    near-vertical: ``|sin 2 theta| > sin_axis`` (the other two Manhattan directions of a forward camera)."""
+    n = cols.shape[1]
+    keep = np.empty(n, np.bool_)
+    m = 0
+    for i in range(n):
+        keep[i] = abs(2 * cols[2, i] * cols[3, i]) > sin_axis
+        m += keep[i]
+    out = np.empty((cols.shape[0], m))
+    k = 0
+    for i in range(n):
+        if keep[i]:
+            out[:, k] = cols[:, i]
+            k += 1
+    return out
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def reranked_best(vx, vy, score, rerank, margin, near_px, mx, my, ux, uy, ln, sin_tol, xs, ys, ex, ey, mg,
+                  diag_ratio, max_pixels, pixel_sin):
+    """The winning hypothesis (x, y). The best ``rerank`` (score above 0, ties in drawing order) are, unless
+    unambiguous (no hypothesis more than ``near_px`` from the best scores ``margin`` of it), each moved to
+    its own least-squares optimum (two ``refine_many`` steps: an intersection of two short segments lands
+    pixels off the VP it belongs to) and re-ranked by ``pixel_votes``. Otherwise the best score wins."""
+    best = np.argmax(score)
+    order = np.argsort(-score, kind="mergesort")
+    top = np.empty(min(rerank, len(order)), np.int64)
+    nt = 0
+    for a in range(len(top)):
+        if score[order[a]] > 0:
+            top[nt] = order[a]
+            nt += 1
+    if nt > 1 and margin > 0:
+        far, far_best = False, 0.0
+        for a in range(nt):
+            if math.hypot(vx[top[a]] - vx[top[0]], vy[top[a]] - vy[top[0]]) > near_px:
+                far, far_best = True, max(far_best, score[top[a]])
+        if not far or far_best < margin * score[top[0]]:
+            nt = 1
+    if nt <= 1:
+        return vx[best], vy[best]
+    rx, ry = vx[top[:nt]], vy[top[:nt]]
+    nx, ny = -uy, ux
+    c = -(nx * mx + ny * my)
+    for _ in range(2):
+        rx, ry = refine_many(rx, ry, mx, my, nx, ny, c, ln, sin_tol)
+    b = np.argmax(pixel_votes(rx, ry, xs, ys, ex, ey, mg, diag_ratio, max_pixels, pixel_sin))
+    return rx[b], ry[b]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def pair_support(mx, my, ux, uy, ln, v0, v1, vert, w, h, f, s2, sin_vertical):
     """For the Manhattan check's usual case: over the segments that are not near-vertical, their summed
     length, and the summed length of those pointing (within ``asin(sqrt(s2))``) at the forward VP (v0, v1)
@@ -615,8 +665,10 @@ def compile_all() -> None:
     vertical_direction(f8, f8, f8 / 9, f8 / 9, f8, 8, 8, 8.0, 0.3, 0.03, 4)
     scored_hypotheses(f8, f8[::-1].copy(), f8 / 9, f8[::-1] / 9, f8, f8 / 9, 4, 4, 0.08, 8, 8, True, vert, 8.0,
                       0.05, 0.5, 8, 0.03, 12)
-    refine_many(f8, f8, f8, f8, f8, f8, f8, f8, 0.03)
-    pixel_votes(f8, f8, i4, i4, f4, f4, i4.astype(np.uint8), 0.2, 1500, 0.07)
+    cols = np.ascontiguousarray(np.stack([f8, f8, f8 / 9, f8[::-1] / 9, f8, f8, f8]))
+    oblique_columns(cols, 0.1)
+    reranked_best(f8, f8[::-1].copy(), f8, 4, 0.7, 3.0, f8, f8, f8 / 9, f8 / 9, f8, 0.03, i4, i4, f4, f4,
+                  i4.astype(np.uint8), 0.2, 1500, 0.07)
     pair_support(f8, f8, f8 / 9, f8 / 9, f8, 1.0, 2.0, vert, 8, 8, 8.0, 0.0003, 0.3)
     refine_vp(1.0, 2.0, f8, f8[::-1].copy(), f8 / 9, f8 / 9, f8, np.array([0.03, 0.03, 0.02]))
     guideline_angles(1.0, 2.0, f8, f8, f8, np.ones(8, np.bool_), 0.2)

@@ -13,8 +13,8 @@ import pytest
 from vnav.common import vanishing_point as vp
 from vnav.common import vp_kernels as vk
 
-KERNELS = ("edge_pixels", "line_segments", "vertical_direction", "scored_hypotheses", "refine_many",
-           "pixel_votes", "pair_support", "refine_vp", "guideline_angles")
+KERNELS = ("edge_pixels", "line_segments", "vertical_direction", "oblique_columns", "scored_hypotheses",
+           "reranked_best", "pixel_votes", "pair_support", "refine_vp", "guideline_angles")
 
 
 def textured(shape=(144, 192), seed=0):
@@ -48,7 +48,7 @@ def test_direction_bins_are_those_of_atan2():
     # away from the bin boundaries (the comparisons and atan2 round differently on them)
     frac = ang % 0.5
     ok = (frac > 1e-6) & (frac < 0.5 - 1e-6)
-    for x, y, a in zip(ex[ok], ey[ok], ang[ok]):
+    for x, y, a in zip(ex[ok], ey[ok], ang[ok], strict=True):
         assert vk._octant_bins(np.float32(x), np.float32(y)) == (int(a) % 8, int(a + 0.5) % 8)
 
 
