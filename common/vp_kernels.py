@@ -173,18 +173,21 @@ def line_segments(xs, ys, ex, ey, mg, h, w, min_len, max_width, min_elongation):
                     nl += 1
             label[k] = root
             labimg[y, x] = root
-        # final numbers: roots in increasing order
+        # final numbers: roots in increasing order; a label's root is no larger than the label, so one
+        # increasing pass maps every label to its region
         final = np.empty(nl, np.int32)
         nroot = 0
         for r in range(nl):
             if parent[r] == r:
                 final[r] = nroot
                 nroot += 1
+            else:
+                final[r] = final[_find(parent, r)]
         sp = np.zeros((nroot, 6), np.float64)
         for k in range(n):
             if label[k] < 0:
                 continue
-            q = final[_find(parent, label[k])]
+            q = final[label[k]]
             m = np.float64(mg[k])
             x, y = np.float64(xs[k]), np.float64(ys[k])
             sp[q, 0] += m
@@ -335,6 +338,7 @@ def scored_hypotheses(mx, my, ux, uy, ln, u, k, top_pairs, min_pair_sin, w, h, h
             q += 1
     vx = np.empty(total)
     vy = np.empty(total)
+    pair = np.empty(total, np.int64)  # the unordered pair behind each hypothesis: repeats score the same
     nh = 0
     crossing = 0
     for q in range(total):
@@ -348,8 +352,11 @@ def scored_hypotheses(mx, my, ux, uy, ln, u, k, top_pairs, min_pair_sin, w, h, h
         if 0 <= x <= w - 1 and 0 <= y <= h - 1:
             vx[nh] = x
             vy[nh] = y
+            pair[nh] = min(i, j) * m + max(i, j)
             nh += 1
     vx, vy = vx[:nh], vy[:nh]
+    # length-weighted draws repeat pairs (half of them at 192x144); a repeat takes its first one's score
+    first = np.full(m * m if m <= 128 else 0, -1, np.int64)
     ns = min(score_segments, m)
     sc = order[:ns]
     ob = np.empty(ns, np.int64)
@@ -364,6 +371,12 @@ def scored_hypotheses(mx, my, ux, uy, ln, u, k, top_pairs, min_pair_sin, w, h, h
     score = np.empty(nh)
     acc = np.empty(nbins)
     for q in range(nh):
+        if len(first):
+            f = first[pair[q]]
+            if f >= 0:
+                score[q] = score[f]
+                continue
+            first[pair[q]] = q
         acc[:] = 0.0
         for a in range(ns):
             ex, ey = vx[q] - smx[a], vy[q] - smy[a]
