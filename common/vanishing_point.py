@@ -598,59 +598,15 @@ def _manhattan_check(cols, vert, v, w, h, p: VPParams) -> VPResult | None:
     mx, my, ux, uy, ln = np.ascontiguousarray(cols[:5, sel])
     nx, ny = -uy, ux
     c = -(nx * mx + ny * my)
-    z = np.array([0.0, 0.0, 1.0])
-    h1 = z - vert[2] * vert
-    nh = math.sqrt(float(h1 @ h1))
-    if nh < 0.5:  # verticals pointing along the axis: no horizon in view
+    found, psi_b, score_b, xb, yb, h1, h2 = vp_kernels.horizon_vote(mx, my, ux, uy, ln, vert, w, h, f, tol,
+                                                                    p.manhattan_step_deg)
+    if not found or not score_b > p.manhattan_ratio * mine:
         return None
-    h1 /= nh
-    h2 = np.array([vert[1] * h1[2] - vert[2] * h1[1], vert[2] * h1[0] - vert[0] * h1[2],
-                   vert[0] * h1[1] - vert[1] * h1[0]])  # vert x h1 (np.cross costs more than the rest)
-    half = math.degrees(math.atan2(w / 2.0, f)) + 5.0
-    psi = np.radians(np.arange(-half, half, p.manhattan_step_deg))
-    d = np.cos(psi)[:, None] * h1 + np.sin(psi)[:, None] * h2
-    front = d[:, 2] > 0.1
-    d, psi = d[front], psi[front]
-    pts = np.stack([f * d[:, 0] / d[:, 2] + w / 2.0, f * d[:, 1] / d[:, 2] + h / 2.0], 1)
-    inside = (pts[:, 0] >= 0) & (pts[:, 0] <= w - 1) & (pts[:, 1] >= 0) & (pts[:, 1] <= h - 1)
-    pts, psi = pts[inside], psi[inside]
-    if len(pts) == 0:
-        return None
-    # a 1-D vote over the horizon: each segment's line, turned by +-tol about its centre, meets the horizon
-    # over an interval of azimuths; a forward azimuth psi and its lateral partner psi + 90 deg fall in the
-    # same bin modulo 90 degrees, so one vote per segment counts it for the pair (the union, as below)
-    lh = np.array([vert[0] / f, vert[1] / f, vert[2] - (vert[0] * w / 2.0 + vert[1] * h / 2.0) / f])
-    th = np.arctan2(uy, ux)
-    quarter = math.pi / 2
-    ends = []
-    for sgn in (-1.0, 1.0):
-        a = th + sgn * math.radians(tol)
-        lx, ly = -np.sin(a), np.cos(a)
-        lc = -(lx * mx + ly * my)
-        x0, x1, x2 = ly * lh[2] - lc * lh[1], lc * lh[0] - lx * lh[2], lx * lh[1] - ly * lh[0]
-        dx, dy = (x0 - w / 2.0 * x2) / f, (x1 - h / 2.0 * x2) / f
-        ends.append(np.arctan2(dx * h2[0] + dy * h2[1] + x2 * h2[2], dx * h1[0] + dy * h1[1] + x2 * h1[2])
-                    % quarter)
-    span = (ends[1] - ends[0]) % quarter
-    flip = span > quarter / 2
-    lo = np.where(flip, ends[1], ends[0])
-    span = np.where(flip, quarter - span, span)
-    use = span < math.radians(30.0)  # a line along the horizon points everywhere on it: no information
-    step = math.radians(p.manhattan_step_deg)
-    nb = int(round(quarter / step))
-    lo_b = (lo[use] / step).astype(np.intp)
-    hi_b = ((lo[use] + span[use]) / step).astype(np.intp) + 1
-    acc = np.cumsum(np.bincount(lo_b, ln[use], 2 * nb + 2) - np.bincount(hi_b, ln[use], 2 * nb + 2))
-    acc = acc[:nb] + acc[nb:2 * nb]
-    score = acc[np.minimum((psi % quarter / step).astype(np.intp), nb - 1)]
-    b = int(np.argmax(score))
-    if not float(score[b]) > p.manhattan_ratio * mine:
-        return None
-    best, _ = _manhattan_support(mx, my, nx, ny, c, ln, pts[b:b + 1], vert, w, h, f, tol)
+    best, _ = _manhattan_support(mx, my, nx, ny, c, ln, np.array([[xb, yb]]), vert, w, h, f, tol)
     if not float(best[0]) > p.manhattan_ratio * mine:
         return None
     # finer steps around the best, at half the tolerance
-    fine = psi[b] + np.radians(np.arange(-1.0, 1.0001, 0.1) * p.manhattan_step_deg)
+    fine = psi_b + np.radians(np.arange(-1.0, 1.0001, 0.1) * p.manhattan_step_deg)
     d = np.cos(fine)[:, None] * h1 + np.sin(fine)[:, None] * h2
     pf = np.stack([f * d[:, 0] / d[:, 2] + w / 2.0, f * d[:, 1] / d[:, 2] + h / 2.0], 1)
     sf, _ = _manhattan_support(mx, my, nx, ny, c, ln, pf, vert, w, h, f, tol / 2)

@@ -549,6 +549,69 @@ def pair_support(mx, my, ux, uy, ln, v0, v1, vert, w, h, f, s2, sin_vertical):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def horizon_vote(mx, my, ux, uy, ln, vert, w, h, f, tol_deg, step_deg):
+    """The Manhattan check's vote (vanishing_point._manhattan_check): over forward directions on the horizon
+    of the verticals ``vert`` (azimuths ``psi`` every ``step_deg``, within the field of view plus 5 degrees,
+    in front and imaged inside the image), how much segment length points at the forward VP or at its
+    lateral partner. Each segment's line, turned by +-``tol_deg`` about its centre, meets the horizon over
+    an interval of azimuths; a forward azimuth and its partner 90 degrees on fall in the same bin modulo 90
+    degrees, so one vote per segment counts it for the pair. Returns (found, psi, score, x, y, h1, h2): the
+    best azimuth, its score and image point, and the horizon's basis (h1 forward at psi 0, h2 = vert x h1)."""
+    h1 = -vert[2] * vert
+    h1[2] += 1.0
+    h2 = np.zeros(3)
+    nh = math.sqrt(h1[0] ** 2 + h1[1] ** 2 + h1[2] ** 2)
+    if nh < 0.5:  # verticals pointing along the axis: no horizon in view
+        return False, 0.0, 0.0, 0.0, 0.0, h1, h2
+    h1 /= nh
+    h2[0] = vert[1] * h1[2] - vert[2] * h1[1]
+    h2[1] = vert[2] * h1[0] - vert[0] * h1[2]
+    h2[2] = vert[0] * h1[1] - vert[1] * h1[0]
+    quarter = math.pi / 2
+    step = math.radians(step_deg)
+    nb = int(round(quarter / step))
+    # the horizon line in the image, and each segment's interval of azimuths
+    lh0, lh1 = vert[0] / f, vert[1] / f
+    lh2 = vert[2] - (vert[0] * w / 2.0 + vert[1] * h / 2.0) / f
+    diff = np.zeros(2 * nb + 2)
+    tol = math.radians(tol_deg)
+    for i in range(len(mx)):
+        th = math.atan2(uy[i], ux[i])
+        e = np.empty(2)
+        for side in range(2):
+            a = th + (2 * side - 1) * tol
+            lx, ly = -math.sin(a), math.cos(a)
+            lc = -(lx * mx[i] + ly * my[i])
+            x0, x1, x2 = ly * lh2 - lc * lh1, lc * lh0 - lx * lh2, lx * lh1 - ly * lh0
+            dx, dy = (x0 - w / 2.0 * x2) / f, (x1 - h / 2.0 * x2) / f
+            e[side] = math.atan2(dx * h2[0] + dy * h2[1] + x2 * h2[2], dx * h1[0] + dy * h1[1] + x2 * h1[2]) % quarter
+        span = (e[1] - e[0]) % quarter
+        lo = e[0]
+        if span > quarter / 2:
+            lo, span = e[1], quarter - span
+        if span < math.radians(30.0):  # a line along the horizon points everywhere on it: no information
+            diff[int(lo / step)] += ln[i]
+            diff[int((lo + span) / step) + 1] -= ln[i]
+    acc = np.cumsum(diff)
+    half = math.degrees(math.atan2(w / 2.0, f)) + 5.0
+    found, best_psi, best, bx, by = False, 0.0, -1.0, 0.0, 0.0
+    for k in range(int(math.ceil(2 * half / step_deg))):
+        psi = math.radians(-half + k * step_deg)
+        c, sn = math.cos(psi), math.sin(psi)
+        d0, d1, d2 = c * h1[0] + sn * h2[0], c * h1[1] + sn * h2[1], c * h1[2] + sn * h2[2]
+        if not d2 > 0.1:
+            continue
+        x, y = f * d0 / d2 + w / 2.0, f * d1 / d2 + h / 2.0
+        if not (0 <= x <= w - 1 and 0 <= y <= h - 1):
+            continue
+        bin_ = min(int(psi % quarter / step), nb - 1)
+        sc = acc[bin_] + acc[nb + bin_]
+        if sc > best:
+            found, best_psi, best, bx, by = True, psi, sc, x, y
+    return found, best_psi, best, bx, by, h1, h2
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def refine_vp(v0, v1, mx, my, ux, uy, ln, sin_tols):
     """Iterated weighted least squares on the lines of the segments pointing at (v0, v1), one iteration per
     tolerance (``sin_tols``), weights ``length^2 / distance^2``. Returns (v0, v1, var_x, var_y, has_cov,
@@ -685,6 +748,7 @@ def compile_all() -> None:
     pair_support(f8, f8, f8 / 9, f8 / 9, f8, 1.0, 2.0, vert, 8, 8, 8.0, 0.0003, 0.3)
     refine_vp(1.0, 2.0, f8, f8[::-1].copy(), f8 / 9, f8 / 9, f8, np.array([0.03, 0.03, 0.02]))
     guideline_angles(1.0, 2.0, f8, f8, f8, np.ones(8, np.bool_), 0.2)
+    horizon_vote(f8, f8, f8 / 9, f8 / 9, f8, vert, 8, 8, 8.0, 1.0, 0.5)
 
 
 if __name__ == "__main__":  # python -m vnav.common.vp_kernels: fill the cache (make venv does)
