@@ -428,7 +428,8 @@ def refine_many(vx, vy, mx, my, nx, ny, c, ln, sin_tol):
     return ox, oy
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+# reassociation lets the sum over pixels run in vector lanes (2x here); the votes are integer sums anyway
+@njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract"})
 def pixel_votes(vx, vy, xs, ys, ex, ey, mg, diag_ratio, max_pixels, sin_tol):
     """Per hypothesis, the summed gradient magnitude of the diagonal edge pixels (each gradient component at
     least ``diag_ratio`` of ``|gx|+|gy|``; every ``len // max_pixels``-th of them) whose edge points at it
