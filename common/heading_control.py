@@ -23,10 +23,26 @@ Outliers
 Confidence
     ``q = 1 / (1 + (sigma / sigma_ref)^2)``: K_p and the heading PID's gains are multiplied by ``q`` and the
     speed by ``max(q, min_speed_share)``. With no valid VP for ``vp_timeout_s`` (1 s) the robot stops.
-    Optionally (``blind_distance_m > 0``, off by default) it first holds its heading on odometry at the
-    lowest speed for that distance past the last valid VP: within ~3.5 m of a corridor's end wall the VP is
-    not measurable (one guideline meets the end wall, the other opens into the next corridor), yet the robot
-    must reach the node there. The process stops the robot anyway when no VP message comes at all.
+    Optionally (``blind_distance_m > 0``, off by default) it first goes on on odometry at the lowest speed
+    for that distance past the last valid VP, steering on the corridor track (below): within ~3.5 m of a
+    corridor's end wall the VP is not measurable (one guideline meets the end wall, the other opens into
+    the next corridor), yet the robot must reach the node there. The process stops the robot anyway when
+    no VP message comes at all.
+
+The corridor track (``CorridorTrack``, when odometry's path length is given)
+    The corridor's axis in the odometry frame and the robot's lateral offset, learnt from the accepted VPs.
+    It gates: a frame whose axis or offset is far off the track is ignored (not valid), unless
+    ``relock_frames`` in a row agree among themselves. And it steers where the VP cannot be trusted: near
+    a corridor's end (``near_end``, from the mission, which knows where the link ends; the guidelines
+    drift by degrees there before they vanish) and in the blind distance, the heading reference is the
+    track's axis (carried on at the drift rate odometry's heading showed) turned towards the centre line by
+    the dead-reckoned offset, ``atan(k_o sin p cos p x_r / h)``: the heading eq. (8) settles on.
+    Floor edges (``floor_edge_window_m`` > 0, off by default; the demo sets it): the paper estimator
+    sometimes fits a wall's skirting-board top instead of its floor-wall boundary; that wall then looks
+    further away (by h / (h - 0.15 m)) and delta_x is off by ~9 cm for metres at a time. No line lower than
+    the floor edge looks like a guideline, so the track takes each wall's nearest-looking distance over
+    the window (carried along by odometry) and eq. (8) runs on the track's offset instead of the frame's
+    delta_x, when the VP message gives both lines.
 
 Turn in place by an angle (odometry, unwrapped): PID on ``theta_start + angle - theta``, no forward
 speed, done (and stopped) once within ``turn_tol_deg``. ``enter_door`` is the same turn (to face the
@@ -36,6 +52,7 @@ door; what follows is the mission's next behavior). Stop: zero command.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 KINDS = ("follow_corridor", "turn", "enter_door", "stop")
@@ -61,10 +78,28 @@ class ControlParams:
     min_speed_share: float = 0.3
     gate_deg: float = 6.0  # a VP whose implied corridor direction jumps by more than this is an outlier ...
     gate_frames: int = 5  # ... unless this many in a row jump: then it is believed (0 or gate_deg 0: off)
+    # The corridor track (CorridorTrack; needs the odometry distance): where the corridor's axis lies in the
+    # odometry frame and the robot's lateral offset, from the VPs of the last track_window_m metres.
+    track_window_m: float = 1.0  # the axis's level: the mean of the last metre (odometry's heading random-walks)
+    track_min_frames: int = 10  # accepted frames before the track gates anything
+    axis_gate_deg: float = 1.5  # a frame whose axis (heading minus x_v's angle) is this far off is rejected
+    lateral_gate_m: float = 0.15  # ... or whose offset (from delta_x) is this far off the dead-reckoned one
+    relock_frames: int = 15  # ... unless this many in a row agree among themselves: a real change
+    lateral_gain: float = 0.2  # share of each accepted delta_x's innovation taken into the offset
+    near_end_gate_scale: float = 0.5  # near a corridor's end the gates are this much tighter (no relock) ...
+    near_end_lateral_gain: float = 0.05  # ... and the offset follows the VP more slowly
+    floor_edge_window_m: float = 0.0  # the offset from each wall's nearest-looking guideline over this many
+    # metres, carried along by odometry (a fit on the skirting board's top instead of the floor-wall boundary
+    # sees that wall further away; none sees it nearer), when the VP gives both lines (0: off). A workaround
+    # for the paper estimator on the simulator's walls (the demo sets 4 m); on a real corridor a cabinet or a
+    # pillar looks nearer than the wall and would bias it, so it is off by default.
+    max_axis_drift_deg_m: float = 1.0  # the fitted drift of the axis in the odometry frame is clipped to this
+    # (0: no drift model)
     # camera (to turn pixels into angles)
     s_u: float = 166.3  # focal length, pixels (192 columns, 60 degrees)
     pitch: float = math.radians(10.0)
     width: int = 192
+    cam_height: float = 1.0  # metres (delta_x to a lateral offset)
 
 
 @dataclass
@@ -89,6 +124,190 @@ def wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
+class CorridorTrack:
+    """The corridor in the odometry frame, from the accepted VPs (pure; one per corridor).
+
+    Each frame gives the corridor's axis, ``heading_at_image - atan(x_v cos p / S_u)`` (x_v depends on the
+    heading only), and the robot's lateral offset from ``delta_x`` (the inverse of the closed form in
+    common/camera_model.py). In the odometry frame the axis drifts along the corridor at a rate that is
+    mostly the base's (unequal wheel diameters: ~0.25 deg/m on the simulated Labmate): that rate is a
+    least-squares slope over every corridor driven so far (``prior``: the previous corridors' sums), the
+    axis's level the mean of the last ``track_window_m`` metres. The offset is a complementary filter:
+    dead-reckoned with odometry between frames, pulled towards each measurement by ``lateral_gain``.
+
+    Uses: a frame far off both (the guidelines meeting an end wall, a door edge) is rejected, unless
+    ``relock_frames`` in a row agree among themselves; and where the VP cannot be trusted (the last metres
+    before an end wall) the robot steers on the track: the axis extrapolated, the offset dead-reckoned.
+    """
+
+    DRIFT_SKIP_M = 1.5  # the first metres of a corridor (the turn's transient) say nothing of the drift rate
+    DRIFT_RIDGE_M3 = 20.0  # prior "no drift", as strong as a ~6 m corridor's evidence
+
+    def __init__(self, p: ControlParams, prior: tuple[float, float] = (0.0, 0.0)):
+        self.p = p
+        self.prior = prior  # (sum xy, sum xx) of the drift fit over the previous corridors
+        self.samples: deque = deque(maxlen=1000)  # (distance, axis) of accepted frames, last track_window_m metres
+        self.pending: list = []  # (distance, axis, offset) of frames rejected in a row
+        self.offset = 0.0  # metres, left positive, at distance self._d
+        self._d: float | None = None
+        self._theta = 0.0
+        self._fit: tuple[float, float, float] | None = None  # (d0, axis at d0, slope) of the last fit
+        self._start_d: float | None = None
+        self._sums = [0.0] * 5  # distance-weighted w, wd, wa, wdd, wda of this corridor (drift fit)
+        self._ref: tuple[float, float] | None = None  # (d, axis) the sums are relative to
+        self._last_d: float | None = None
+        self.u = 0.0  # lateral coordinate by odometry alone (never corrected), metres
+        self.edges: deque = deque(maxlen=1000)  # (distance, D_left + u, D_right - u): wall distances, carried along
+
+    @property
+    def ready(self) -> bool:
+        return len(self.samples) >= max(1, self.p.track_min_frames)
+
+    def measure(self, heading: float, x_v: float, delta_x: float) -> tuple[float, float]:
+        """(axis, offset) that one frame says."""
+        p = self.p
+        th = math.atan(x_v * math.cos(p.pitch) / p.s_u)  # heading relative to the axis (inverse of eq. 7)
+        off = (delta_x + x_v * math.sin(p.pitch) ** 2) * p.cam_height * math.cos(th) / (p.s_u * math.sin(p.pitch))
+        return heading - th, off
+
+    def axis(self, distance: float) -> float:
+        d0, a0, slope = self._fit if self._fit is not None else (distance, 0.0, 0.0)
+        return a0 + slope * (distance - d0)
+
+    def drift_stats(self) -> tuple[float, float]:
+        """(sum xy, sum xx) of the drift fit over the previous corridors and this one."""
+        w, wd, wa, wdd, wda = self._sums
+        sxx = wdd - wd * wd / w if w > 0 else 0.0
+        sxy = wda - wd * wa / w if w > 0 else 0.0
+        return self.prior[0] + sxy, self.prior[1] + max(0.0, sxx)
+
+    def drift_rate(self) -> float:
+        """rad per metre of odometry path: the axis's slope in the odometry frame."""
+        if self.p.max_axis_drift_deg_m <= 0:
+            return 0.0
+        sxy, sxx = self.drift_stats()
+        lim = math.radians(self.p.max_axis_drift_deg_m)
+        return max(-lim, min(lim, sxy / (sxx + self.DRIFT_RIDGE_M3)))
+
+    def advance(self, distance: float, heading: float) -> None:
+        """Dead-reckon the offset to ``distance`` (odometry path length) at ``heading``."""
+        if self._d is None or self._fit is None:
+            self._d, self._theta = distance, heading
+            return
+        ds = distance - self._d
+        if ds > 0:
+            mid = self._theta + wrap(heading - self._theta) / 2
+            step = math.sin(wrap(mid - self.axis(distance))) * ds
+            self.offset += step
+            self.u += step
+        self._d, self._theta = distance, heading
+
+    def walls(self, heading: float, x_v: float, crossings: tuple[float, float]) -> tuple[float, float]:
+        """(left, right) wall distances, metres, from the guidelines' principal-row crossings relative to the
+        VP column (centred pixels), each taken for the floor-wall boundary (camera_model.b_over_m)."""
+        p = self.p
+        th = math.atan(x_v * math.cos(p.pitch) / p.s_u)
+        k = p.cam_height * math.cos(th) / (p.s_u * math.sin(p.pitch))
+        corr = x_v * math.sin(p.pitch) ** 2
+        return -(crossings[0] + corr) * k, (crossings[1] + corr) * k
+
+    def _floor_edge_offset(self, distance: float, d_left: float, d_right: float) -> float | None:
+        """The offset from each wall's nearest distance over the window (this frame included), or None."""
+        p = self.p
+        while self.edges and distance - self.edges[0][0] > p.floor_edge_window_m:
+            self.edges.popleft()
+        if not self.edges or distance - self.edges[0][0] < 1.0:
+            return None
+        left = min(d_left + self.u, min(e[1] for e in self.edges))
+        right = min(d_right - self.u, min(e[2] for e in self.edges))
+        return (right - left) / 2 + self.u
+
+    def offer(self, distance: float, heading: float, x_v: float, delta_x: float, strict: bool = False,
+              crossings: tuple[float, float] | None = None) -> bool:
+        """A valid frame: True if accepted (it then updates the track), False if rejected as an outlier.
+        ``strict`` (near a corridor's end, where the guidelines drift): tighter gates, no relock, a slower
+        offset. ``crossings``: each guideline's principal-row crossing relative to the VP column (centred
+        pixels; their mean is delta_x), for the floor-edge offset."""
+        p = self.p
+        self.advance(distance, heading)
+        axis, off = self.measure(heading, x_v, delta_x)
+        sides = None
+        if crossings is not None and p.floor_edge_window_m > 0 and all(map(math.isfinite, crossings)):
+            sides = self.walls(heading, x_v, crossings)
+            if min(sides) > 0:
+                env = self._floor_edge_offset(distance, *sides)
+                off = env if env is not None else off
+            else:
+                sides = None  # a line on the wrong side of the robot: no wall distance from it
+        if strict and p.near_end_gate_scale <= 0:
+            return False  # near the end the VP does not touch the track at all
+        if self.ready:
+            k = p.near_end_gate_scale if strict else 1.0
+            bad = (p.axis_gate_deg > 0 and abs(wrap(axis - self.axis(distance))) > k * math.radians(p.axis_gate_deg)) \
+                or (p.lateral_gate_m > 0 and abs(off - self.offset) > k * p.lateral_gate_m)
+            if bad:
+                if strict:
+                    return False
+                self.pending.append((distance, axis, off))
+                if len(self.pending) < max(1, p.relock_frames) or not self._pending_agree():
+                    return False
+                # a persistent, self-consistent change: start the track again from these frames
+                pend, self.pending = self.pending[-max(1, p.relock_frames):], []
+                self.samples.clear()
+                self.edges.clear()
+                self._sums, self._ref, self._last_d = [0.0] * 5, None, None
+                for d, a, _ in pend:
+                    self._add(d, a)
+                self.offset = pend[-1][2]
+                self._refit()
+                return True
+        self.pending.clear()
+        self._add(distance, axis)
+        if sides is not None:
+            self.edges.append((distance, sides[0] + self.u, sides[1] - self.u))
+        first = self._fit is None
+        self._refit()
+        gain = p.near_end_lateral_gain if strict else p.lateral_gain
+        self.offset = off if first else self.offset + gain * (off - self.offset)
+        return True
+
+    def _add(self, distance: float, axis: float) -> None:
+        self.samples.append((distance, axis))
+        while self.samples and distance - self.samples[0][0] > self.p.track_window_m:
+            self.samples.popleft()
+        if self._start_d is None:
+            self._start_d = distance
+        if distance - self._start_d < self.DRIFT_SKIP_M:
+            return
+        if self._ref is None:
+            self._ref, self._last_d = (distance, axis), distance
+            return
+        w = distance - self._last_d  # weight by distance, not frames (frames per metre follow the speed)
+        self._last_d = distance
+        if w <= 0:
+            return
+        x, y = distance - self._ref[0], wrap(axis - self._ref[1])
+        for i, v in enumerate((w, w * x, w * y, w * x * x, w * x * y)):
+            self._sums[i] += v
+
+    def _pending_agree(self) -> bool:
+        p = self.p
+        last = self.pending[-max(1, p.relock_frames):]
+        a0 = last[0][1]
+        axes = [wrap(a - a0) for _, a, _ in last]
+        offs = [o for _, _, o in last]
+        return (max(axes) - min(axes) <= 2 * math.radians(max(p.axis_gate_deg, 0.1))
+                and max(offs) - min(offs) <= 2 * max(p.lateral_gate_m, 0.01))
+
+    def _refit(self) -> None:
+        """The axis at the last sample: the window's mean, each sample carried along at the drift rate."""
+        d_last, a_ref = self.samples[-1]
+        slope = self.drift_rate()
+        n = len(self.samples)
+        level = sum(wrap(a - a_ref) - slope * (d - d_last) for d, a in self.samples) / n
+        self._fit = (d_last, a_ref + level, slope)
+
+
 class HeadingController:
     """State of the servo loop: the behavior, the heading reference and the PID."""
 
@@ -110,13 +329,17 @@ class HeadingController:
         self._target: float | None = None  # heading that zeroes the last accepted error (innovation gate)
         self._rejected = 0
         self.rejected_total = 0
+        self.track = CorridorTrack(self.p)
+        self.near_end = False
 
     # -- inputs --------------------------------------------------------------------------------
     def set_behavior(self, kind: str, behavior_id: int, heading: float, angle: float = 0.0,
-                     speed: float = 0.0, t: float | None = None) -> None:
-        """Start a behavior at odometry heading ``heading`` (rad). Unknown kinds stop."""
+                     speed: float = 0.0, t: float | None = None, near_end: bool = False) -> None:
+        """Start a behavior at odometry heading ``heading`` (rad). Unknown kinds stop. ``near_end``
+        (follow_corridor): the corridor's end is near, steer on the corridor's track, not on the VP."""
         if kind not in KINDS:
             kind = "stop"
+        self.near_end = bool(near_end) and kind == "follow_corridor"
         if kind == "follow_corridor" and self.kind == "follow_corridor":
             # a new request to go on along a corridor (the next link): keep the reference and the VP's state
             self.behavior_id, self.done = behavior_id, False
@@ -133,11 +356,16 @@ class HeadingController:
             # a new corridor: a VP must come before the robot moves (no stale validity from before)
             self.last_valid_t = None
             self.last_valid_distance = None
+            # a new corridor: a new track, which inherits what the last one learnt of odometry's drift
+            self.track = CorridorTrack(self.p, self.track.drift_stats())
 
     def on_vp(self, t: float, valid: bool, x_v: float, delta_x: float, sigma: float,
-              heading_at_image: float, distance: float | None = None) -> None:
+              heading_at_image: float, distance: float | None = None,
+              crossings: tuple[float, float] | None = None) -> None:
         """A VP measurement: ``x_v`` centred (pixels, ``x_v - cx``), ``delta_x`` pixels, ``sigma`` pixels,
-        taken when odometry said ``heading_at_image``. Updates the heading reference by eq. (8)."""
+        taken when odometry said ``heading_at_image`` (and path length ``distance``); ``crossings``: the two
+        guidelines' principal-row crossings relative to x_v (their mean is delta_x). Updates the heading
+        reference by eq. (8)."""
         if not valid or not (math.isfinite(x_v) and math.isfinite(delta_x)):
             return
         p = self.p
@@ -151,14 +379,28 @@ class HeadingController:
             self._rejected += 1
             self.rejected_total += 1
             return
+        steering_on_track = self.near_end and self.track.ready
+        if self.kind == "follow_corridor" and distance is not None and \
+                not self.track.offer(distance, heading_at_image, x_v, delta_x, strict=steering_on_track,
+                                     crossings=crossings):
+            self.rejected_total += 1  # off the corridor's track (an end wall's edges, a door's)
+            if not steering_on_track:
+                return
+            # near the end the track steers anyway: a valid VP off it still says the camera sees a corridor
         self._target, self._rejected = target, 0
         self.last_valid_t = t
         self.last_valid_distance = distance
         self.quality = confidence(sigma, self.p)
-        if self.kind != "follow_corridor":
-            return
+        if self.kind != "follow_corridor" or steering_on_track:
+            return  # (near the end a VP refines the track, which steers)
         if not self._ref_set:
             self.heading_ref, self._ref_set = heading_at_image, True
+        if distance is not None and self.track.ready and self.track.edges and p.floor_edge_window_m > 0:
+            # eq. (8) on the track's offset (each wall's floor edge, filtered) instead of this frame's delta_x
+            th = math.atan(x_v * math.cos(p.pitch) / p.s_u)
+            dx = self.track.offset * p.s_u * math.sin(p.pitch) / (p.cam_height * math.cos(th)) \
+                - x_v * math.sin(p.pitch) ** 2
+            e_a = math.atan((x_v + p.offset_gain * dx) * math.cos(p.pitch) / p.s_u)
         # the error the robot would see if it already had the reference heading (x_v grows to the right
         # as the heading turns left: e_a ~ heading - axis)
         e_ref = e_a + wrap(self.heading_ref - heading_at_image)
@@ -181,7 +423,9 @@ class HeadingController:
         # follow_corridor
         age = math.inf if self.last_valid_t is None else t - self.last_valid_t
         if age > p.vp_timeout_s and self._blind(distance):
-            # the corridor's end (an end wall, a junction) hides the VP: hold the heading, slowly
+            # the corridor's end (an end wall, a junction) hides the VP: steer on the corridor's track (its
+            # axis, and the offset dead-reckoned from the last VPs), slowly
+            self._steer_on_track(distance, heading)
             err = wrap(self.heading_ref - heading)
             gone = distance - self.last_valid_distance
             return Command(self.speed * p.min_speed_share, self._pid(err, t, 1.0, p.max_omega),
@@ -193,10 +437,23 @@ class HeadingController:
                 f"no valid vanishing point for {age:.1f} s"
             return Command(0.0, 0.0, "follow_corridor", False, self.heading_ref, why)
         q = self.quality
+        on_track = self.near_end and self.track.ready and distance is not None
+        if on_track:
+            self._steer_on_track(distance, heading)
         err = wrap(self.heading_ref - heading)
-        omega = self._pid(err, t, q, p.max_omega)
+        omega = self._pid(err, t, 1.0 if on_track else q, p.max_omega)
         v = self.speed * max(q, p.min_speed_share)
         return Command(v, omega, "follow_corridor", False, self.heading_ref)
+
+    def _steer_on_track(self, distance: float | None, heading: float) -> None:
+        """The heading reference from the corridor's track: its axis, turned towards the centre line by the
+        dead-reckoned offset as the VP law would (the heading it settles on for an offset, eq. 8 with k_o)."""
+        p = self.p
+        if distance is None or not self.track.ready:
+            return
+        self.track.advance(distance, heading)
+        self.heading_ref = self.track.axis(distance) - math.atan(
+            p.offset_gain * math.sin(p.pitch) * math.cos(p.pitch) * self.track.offset / p.cam_height)
 
     def _blind(self, distance: float | None) -> bool:
         p = self.p

@@ -46,6 +46,7 @@ class LabmateEmulator:
         self.ignored = 0  # valid frames that made no sense here
         self.last_rx = -math.inf
         self.next_status = math.inf
+        self.next_status_sim: float | None = None  # the status cadence on a simulated clock, if given one
         self.status_count = 0
         self._origin = (0.0, 0.0, 0.0)
         self._reset_pending = False
@@ -90,6 +91,7 @@ class LabmateEmulator:
             self.state = "open"
             self.last_rx = now
             self.next_status = now
+            self.next_status_sim = None
             return b""
         if self.state != "open":
             self.ignored += 1
@@ -138,9 +140,16 @@ class LabmateEmulator:
         odom: tuple[float, float, float],
         wheels: tuple[float, float] = (0.0, 0.0),
         stalled: bool = False,
+        sim_now: float | None = None,
     ) -> bytes:
         """Run the watchdog and return the status packets due at ``now``. ``odom`` is the encoder pose
-        (x, y, theta) integrated since power-on; ``wheels`` the wheel speeds (m/s)."""
+        (x, y, theta) integrated since power-on; ``wheels`` the wheel speeds (m/s).
+
+        ``sim_now``: a simulated clock that runs faster than wall time (the simulator's lock-step). The
+        status stream then also keeps its cadence on that clock, so odometry reaches the driver every
+        ``status_period_s`` of the motion the robot makes, as a real base's does in real time (on wall time
+        alone, lock-step at 8x real time would report every 0.4 s of motion, 15 cm apart); the wall-time
+        cadence stays as a keep-alive while the simulated clock waits. The watchdog is wall time."""
         if self._reset_pending:
             self._origin = odom
             self._reset_pending = False
@@ -150,11 +159,18 @@ class LabmateEmulator:
             self.watchdog_tripped = True
             self.watchdog_trips += 1
         out = bytearray()
-        if now >= self.next_status:
+        due = now >= self.next_status
+        if sim_now is not None:
+            if self.next_status_sim is None:
+                self.next_status_sim = sim_now
+            if sim_now >= self.next_status_sim:
+                due = True
+                self.next_status_sim = max(self.next_status_sim + self.config.status_period_s, sim_now)
+        if due:
             out += lm.status(self.status_now(odom, wheels, stalled))
             self.status_count += 1
             # keep the cadence, but never send a burst after a stall of the caller
-            self.next_status = max(self.next_status + self.config.status_period_s, now)
+            self.next_status = max(min(self.next_status, now) + self.config.status_period_s, now)
         return bytes(out)
 
     def status_now(self, odom, wheels, stalled=False) -> lm.Status:

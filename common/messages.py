@@ -398,6 +398,7 @@ class Behavior(Message):
     angle: float = spec(Float(-4 * math.pi, 4 * math.pi), 0.0)  # turn: radians, ccw positive
     speed: float = spec(Float(0.0, MAX_V), 0.0)  # follow: forward speed, m/s
     reason: str = spec(TEXT, "")
+    near_end: bool = spec(Bool(), False)  # follow: the link's end is near (guidelines unreliable: odometry)
 
 
 @dataclass

@@ -44,6 +44,8 @@ class MissionConfig:
     approach_zone_m: float = 1.0
     slow_speed_m_s: float = 0.15  # within slow_zone_m of the end, localised by odometry alone
     slow_zone_m: float = 2.0
+    end_zone_m: float = 4.5  # this close to a link's end (unless driven straight through) the servo steers on
+    # odometry (Behavior.near_end): one guideline meets the end wall there and the VP drifts
     place_timeout_s: float = 1.5  # no place estimate for this long: localise by odometry alone
     min_confidence: float = 0.5  # an estimate counts only above this
     end_refs: int = 1  # the last end_refs references of a link are its end
@@ -52,6 +54,8 @@ class MissionConfig:
     # The fusion of odometry and reference switches (positions known), see Mission._fuse:
     start_sigma_m: float = 0.15  # where a link starts: where the robot turned, vs where it was taught
     switch_sigma_m: float = 0.15  # where the match moves to the next reference, vs the cells' boundary
+    switch_lag_m: float = 0.0  # ... and how far past the boundary it does so on average (the matcher's
+    # hysteresis and the estimate's latency; measured for the demo: services/demo.py)
     scale_sigma: float = 0.05  # prior on odometry's scale error
     gate_m: float = 0.5  # a switch further than this from the fit is rejected
     dead_reckon_m: float = 1.5  # a confident match this close to the end, then odometry to it, confirms too
@@ -67,7 +71,8 @@ class MissionConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise VnavError(f"mission config: {name} must be a positive number, got {v!r}")
-        for name in ("approach_zone_m", "slow_zone_m", "arrive_margin_m", "overrun_m", "dead_reckon_m"):
+        for name in ("approach_zone_m", "slow_zone_m", "arrive_margin_m", "overrun_m", "dead_reckon_m",
+                     "end_zone_m", "switch_lag_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise VnavError(f"mission config: {name} must be a number >= 0, got {v!r}")
@@ -336,11 +341,13 @@ class Mission:
     def _event(self, text: str) -> None:
         self._events.append(text)
 
-    def _behave(self, kind: str, reason: str, angle: float = 0.0, speed: float = 0.0) -> None:
+    def _behave(self, kind: str, reason: str, angle: float = 0.0, speed: float = 0.0,
+                near_end: bool = False) -> None:
         b = self.behavior
-        if b.kind == kind and b.angle == angle and b.speed == speed:
+        if b.kind == kind and b.angle == angle and b.speed == speed and b.near_end == near_end:
             return  # the same request: the servo keeps executing it
-        self.behavior = Behavior(kind=kind, behavior_id=self._take_id(), angle=angle, speed=speed, reason=reason)
+        self.behavior = Behavior(kind=kind, behavior_id=self._take_id(), angle=angle, speed=speed, reason=reason,
+                                 near_end=near_end)
 
     def _set_phase(self, phase: str, t: float) -> None:
         self.phase, self.phase_t = phase, t
@@ -365,7 +372,10 @@ class Mission:
             speed = min(speed, cfg.slow_speed_m_s)
         elif to_end <= cfg.approach_zone_m:
             speed = min(speed, cfg.approach_speed_m_s)
-        self._behave("follow_corridor", f"follow {link.name} to {link.dst}", speed=speed)
+        leg = self.legs[self.leg]
+        near_end = 0 < cfg.end_zone_m and to_end <= cfg.end_zone_m and (leg.final or leg.action.kind != "pass")
+        self._behave("follow_corridor", f"follow {link.name} to {link.dst}" + (" (near its end)" if near_end else ""),
+                     speed=speed, near_end=near_end)
 
     def _fuse(self, link: Link, est: PlaceEstimate) -> None:
         """Correct s with the references' positions, when they are known.
@@ -394,7 +404,7 @@ class Mission:
         if not (k > tr.last_index and k > 0 and tr.cand_hits == cfg.confirm_count):
             return
         tr.last_index = k
-        z = (pos[k - 1] + pos[k]) / 2
+        z = (pos[k - 1] + pos[k]) / 2 + cfg.switch_lag_m
         if abs(z - (tr.a + tr.b * tr.cand_d)) > cfg.gate_m:
             tr.rejected += 1
             return

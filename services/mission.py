@@ -57,6 +57,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--slow-speed", type=float, default=c.slow_speed_m_s,
                    help="speed near a link's end when localised by odometry alone, m/s")
     p.add_argument("--slow-zone", type=float, default=c.slow_zone_m, help="metres")
+    p.add_argument("--switch-lag", type=float, default=c.switch_lag_m,
+                   help="metres past the boundary of two references' cells where the matcher moves on to the "
+                        "next, on average (its hysteresis and latency; default 0)")
+    p.add_argument("--end-zone", type=float, default=c.end_zone_m,
+                   help="metres before a link's end where the servo steers on odometry, not on the VP (0: off)")
     p.add_argument("--place-timeout", type=float, default=c.place_timeout_s,
                    help="seconds without a place estimate before going on by odometry (default 1.5)")
     p.add_argument("--min-confidence", type=float, default=c.min_confidence)
@@ -74,7 +79,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def config_from_args(args) -> MissionConfig:
     return MissionConfig(
         speed_m_s=args.speed, approach_speed_m_s=args.approach_speed, approach_zone_m=args.approach_zone,
-        slow_speed_m_s=args.slow_speed, slow_zone_m=args.slow_zone, place_timeout_s=args.place_timeout,
+        slow_speed_m_s=args.slow_speed, slow_zone_m=args.slow_zone, end_zone_m=args.end_zone,
+        switch_lag_m=args.switch_lag,
+        place_timeout_s=args.place_timeout,
         min_confidence=args.min_confidence, confirm_count=args.confirm_count, end_refs=args.end_refs,
         overrun_m=args.overrun, action_timeout_s=args.action_timeout,
     ).check()

@@ -36,6 +36,10 @@ def add_arguments(p):
     p.add_argument("--turn-rate", type=float, default=d.turn_rate, help="rad/s in a turn")
     p.add_argument("--hfov-deg", type=float, default=60.0, help="camera horizontal field of view")
     p.add_argument("--pitch-deg", type=float, default=10.0, help="camera pitch, down positive")
+    p.add_argument("--cam-height", type=float, default=d.cam_height, help="camera height above the floor, m")
+    p.add_argument("--floor-edge-window", type=float, default=d.floor_edge_window_m,
+                   help="metres: take each wall's nearest-looking guideline over this distance as its floor edge "
+                        "(a workaround for the paper estimator's skirting-board fits in the simulator; 0: off)")
     p.add_argument("--vp-timeout", type=float, default=d.vp_timeout_s,
                    help="stop after this long without a valid VP, s")
     p.add_argument("--blind-distance", type=float, default=d.blind_distance_m,
@@ -52,7 +56,21 @@ def params_from_args(args) -> ControlParams:
     return ControlParams(k_p=args.k_p, offset_gain=args.offset_gain, speed=args.speed, max_omega=args.max_omega,
                          turn_rate=args.turn_rate, vp_timeout_s=args.vp_timeout, s_u=s_u,
                          blind_distance_m=max(0.0, args.blind_distance),
-                         pitch=math.radians(args.pitch_deg), width=REF_WIDTH)
+                         pitch=math.radians(args.pitch_deg), cam_height=args.cam_height, width=REF_WIDTH,
+                         floor_edge_window_m=max(0.0, args.floor_edge_window))
+
+
+def crossings(vp: VanishingPoint, scale: float) -> tuple[float, float] | None:
+    """Each guideline's crossing of the principal row relative to the VP column (their mean is delta_x),
+    in pixels of a REF_WIDTH image; None without two usable lines."""
+    if not vp.valid:
+        return None
+    out = []
+    for a, b, c in (vp.line_left, vp.line_right):
+        if abs(a) < 1e-9:
+            return None
+        out.append((-(b * vp.cy + c) / a - vp.x_v) * scale)
+    return out[0], out[1]
 
 
 class _Inputs:
@@ -107,8 +125,9 @@ def run(args) -> int:
                 current_id = beh.behavior_id
                 unsupported = "" if beh.kind in KINDS else f"behavior {beh.kind} is not the servo's: stopped"
                 ctl.set_behavior(beh.kind if not unsupported else "stop", beh.behavior_id, heading,
-                                 beh.angle, beh.speed)
-                node.log.info("behavior %d: %s", beh.behavior_id, beh.kind)
+                                 beh.angle, beh.speed, near_end=beh.near_end)
+                node.log.info("behavior %d: %s%s", beh.behavior_id, beh.kind,
+                              " (near the end: steering on odometry)" if beh.near_end else "")
             if vp is not None:
                 with node.timed():
                     scale = REF_WIDTH / max(vp.width, 1)
@@ -117,7 +136,7 @@ def run(args) -> int:
                     if vp.valid:
                         last_valid_wall = now
                     ctl.on_vp(t, vp.valid, (vp.x_v - vp.cx) * scale, vp.delta_x * scale, vp.sigma * scale, heading,
-                              distance)
+                              distance, crossings=crossings(vp, scale))
                     cmd = ctl.command(t, heading, distance)
                 image_seq = vp.image_seq
             elif now - last_cmd_wall >= args.period:

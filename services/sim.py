@@ -14,7 +14,9 @@ Clocks:
   the serial packet. Stamps are simulated time (``SIM_EPOCH_NS`` + t). Deterministic for a seed.
 * ``realtime``: simulated time is wall time; frames at ``--fps``; latency shows.
 
-The firmware's own timing (status stream, 1 s link watchdog) always runs on wall time, as a real base's does.
+The firmware's own timing (status stream, 1 s link watchdog) runs on wall time, as a real base's does; in
+lock-step the status stream also keeps its rate on simulated time (lock-step runs several times faster than
+real time: on wall time alone odometry would reach the driver every ~15 cm of motion).
 """
 
 from __future__ import annotations
@@ -164,8 +166,9 @@ class SimBase:
         self.rng = np.random.default_rng([seed, 77])
         self.lock = threading.Lock()
 
-    def service(self, now: float) -> None:
-        """Move bytes: read the driver's frames, write replies and the status packets due (wall time)."""
+    def service(self, now: float, sim_now: float | None = None) -> None:
+        """Move bytes: read the driver's frames, write replies and the status packets due (wall time, and
+        ``sim_now``, the simulated clock, in lock-step: see LabmateEmulator.poll)."""
         em = self.emulator
         while True:
             data = self.port.read()
@@ -174,7 +177,7 @@ class SimBase:
             self.port.write(em.receive(data, now))
         r = self.robot
         o = r.odom
-        self.port.write(em.poll(now, (o.x, o.y, o.theta), (r.wheel_l, r.wheel_r), r.in_contact))
+        self.port.write(em.poll(now, (o.x, o.y, o.theta), (r.wheel_l, r.wheel_r), r.in_contact, sim_now=sim_now))
 
     def advance(self, dt: float) -> None:
         """Simulated time passes: the robot executes the firmware's current target."""
@@ -399,7 +402,9 @@ class Simulator:
             self._reopen.clear()
             self.base.port.reopen()
             print(f"labmate port: {self.base.port.link} -> {self.base.port.name} (reopened)", flush=True)
-        self.base.service(time.monotonic())
+        # lock-step: the status stream keeps its 20 Hz on simulated time too (odometry every 50 ms of motion,
+        # as on the real base), not only on wall time, which lock-step outruns 8-fold
+        self.base.service(time.monotonic(), self.t if self.args.clock == "lockstep" else None)
 
     def run_lockstep(self) -> None:
         a = self.args

@@ -224,3 +224,110 @@ def test_outlier_frames_are_gated_but_a_persistent_change_is_believed():
     for k in range(3, 3 + c.p.gate_frames + 3):
         c.on_vp(k / 30, True, 50.0, 0.0, 0.3, 0.0)
     assert c.heading_ref < ref0 - 0.05
+
+
+def drive_to_the_end(near_end_at=None, corrupt_from=None, blind_from=None, length=14.0, xr=0.1,
+                     drift_deg_m=0.25, walk=5e-5, seed=1, **params):
+    """A corridor's last metres on the kinematic model, with odometry whose heading drifts by ``drift_deg_m``
+    per metre (unequal wheels) plus a random walk. From ``corrupt_from`` metres on the VP is what an end wall
+    does to the guidelines (x_v 10 px off, delta_x 15 px off), from ``blind_from`` on there is none; from
+    ``near_end_at`` on the mission says the end is near. Returns rows (s, x_r, theta)."""
+    rng = np.random.default_rng(seed)
+    c = HeadingController(ControlParams(blind_distance_m=6.0, **params))
+    c.set_behavior("follow_corridor", 1, 0.0)
+    th, s, t, odo_th = 0.0, 0.0, 0.0, 0.0
+    rows, near = [], False
+    while s < length and t < 300:
+        if near_end_at is not None and s >= near_end_at and not near:
+            c.set_behavior("follow_corridor", 2, odo_th, near_end=True)
+            near = True
+        blind = blind_from is not None and s >= blind_from
+        xv, dx = cm.x_v(CAM, th), cm.delta_x(CAM, th, xr)
+        if corrupt_from is not None and s >= corrupt_from:
+            xv, dx = xv - 10.0, dx + 15.0
+        c.on_vp(t, not blind, xv, dx, 0.2, odo_th, s)
+        cmd = c.command(t, odo_th, s)
+        dth = cmd.omega * DT
+        ds = cmd.v * DT
+        th += dth
+        odo_th += dth + math.radians(drift_deg_m) * ds + rng.normal(0.0, walk)
+        s += ds * math.cos(th)
+        xr += ds * math.sin(th)
+        t += DT
+        rows.append((s, xr, th))
+    return np.array(rows)
+
+
+def test_near_the_end_it_steers_on_the_corridor_track_not_on_the_drifting_guidelines():
+    """The end wall bends the guidelines in the last metres (common/heading_control.py, CorridorTrack):
+    told that the end is near, the robot keeps to the centre line on odometry; believing them, it would not."""
+    told = drive_to_the_end(near_end_at=9.5, corrupt_from=10.5)
+    believed = drive_to_the_end(corrupt_from=10.5)
+    last = told[:, 0] > 10.5
+    assert told[-1, 0] >= 13.9
+    assert np.abs(told[last, 1]).max() < 0.03
+    assert np.abs(believed[believed[:, 0] > 10.5, 1]).max() > 0.1
+
+
+def test_where_the_vp_is_gone_it_goes_on_along_the_axis_and_the_drift_odometry_showed():
+    """Blind (no VP) for the last 4 m: the track carries the axis on at the rate odometry's heading was seen to
+    drift along the corridor, and the dead-reckoned offset keeps converging; with no drift model the
+    odometry's drift takes it off the centre line."""
+    rows = drive_to_the_end(blind_from=10.0, xr=0.06)
+    flat = drive_to_the_end(blind_from=10.0, xr=0.06, max_axis_drift_deg_m=0.0)
+    blind = rows[:, 0] > 10.0
+    assert rows[-1, 0] >= 13.9
+    assert np.abs(rows[blind, 1]).max() < 0.03
+    assert np.abs(flat[flat[:, 0] > 10.0, 1]).max() > 2 * np.abs(rows[blind, 1]).max()
+
+
+def test_the_track_rejects_frames_off_it_and_relocks_on_a_persistent_consistent_change():
+    c = HeadingController()
+    c.set_behavior("follow_corridor", 1, 0.0)
+    s = 0.0
+    for k in range(40):  # straight, centred: the track settles on axis 0, offset 0
+        s += 0.03
+        c.on_vp(k / 15, True, 0.0, 0.0, 0.2, 0.0, s)
+    assert c.track.ready and abs(c.track.axis(s)) < 1e-6 and abs(c.track.offset) < 1e-6
+    before = c.rejected_total
+    for k in range(40, 45):  # a door edge taken for a guideline: 8 px of x_v
+        s += 0.03
+        c.on_vp(k / 15, True, 8.0, 0.0, 0.2, 0.0, s)
+    assert c.rejected_total == before + 5 and abs(c.track.axis(s)) < 1e-6
+    for k in range(45, 45 + c.p.relock_frames + 2):  # odometry's heading jumped 3 degrees (a slip): believed
+        s += 0.03
+        c.on_vp(k / 15, True, 0.0, 0.0, 0.2, math.radians(3.0), s)
+    assert abs(c.track.axis(s) - math.radians(3.0)) < math.radians(0.2)
+
+
+def test_a_skirting_board_taken_for_the_floor_edge_does_not_pull_it_off_the_centre_line():
+    """The paper estimator sometimes fits a wall's skirting-board top (0.15 m up) instead of its floor-wall
+    boundary: that wall looks further away and delta_x says the robot is ~9 cm off when it is centred. The
+    nearest-looking line of each wall over the last metres is its floor edge (nothing lower looks like a
+    guideline): with it the robot stays centred; on delta_x alone it settles off the centre line."""
+    h, z = CAM.cam_height, 0.15
+
+    def run(**params):
+        c = HeadingController(ControlParams(**params))
+        c.set_behavior("follow_corridor", 1, 0.0)
+        th, xr, s, t = 0.0, 0.1, 0.0, 0.0
+        rows = []
+        while s < 14.0 and t < 200:
+            xv = cm.x_v(CAM, th)
+            corr = CAM.s_u * math.tan(th) * math.sin(CAM.pitch) ** 2 / math.cos(CAM.pitch)
+            cl = cm.row0_crossing(CAM, th, xr, 1.0) - xv
+            cr = cm.row0_crossing(CAM, th, xr, -1.0) - xv
+            if s > 2.0 and s % 3.0 < 2.5:  # the left fit on the skirting's top, 2.5 m out of every 3
+                cl = (cl + corr) * h / (h - z) - corr
+            c.on_vp(t, True, xv, (cl + cr) / 2, 0.2, th, s, crossings=(cl, cr))
+            cmd = c.command(t, th, s)
+            th += cmd.omega * DT
+            s += cmd.v * math.cos(th) * DT
+            xr += cmd.v * math.sin(th) * DT
+            t += DT
+            rows.append((s, xr))
+        return np.array(rows)
+
+    edges, plain = run(floor_edge_window_m=4.0), run()  # the demo's setting; off by default
+    assert np.abs(edges[edges[:, 0] > 9.0, 1]).max() < 0.02
+    assert np.abs(plain[plain[:, 0] > 9.0, 1]).min() > 0.05

@@ -82,3 +82,34 @@ def test_noise_makes_runs_differ_and_seeds_repeat():
 
     assert run(1) == run(1)
     assert run(1) != run(2)
+
+
+def test_in_lock_step_the_emulated_base_reports_odometry_on_simulated_time_too():
+    """Lock-step runs the simulated clock several times faster than wall time; the emulated Labmate's status
+    stream (20 Hz) must keep that rate on the simulated clock, or odometry reaches the driver every ~15 cm of
+    motion instead of every 50 ms of it (services/sim.py). On wall time alone it keeps 20 Hz."""
+    from vnav.common import labmate as lm
+    from vnav.common.labmate_emulator import EmulatorConfig, LabmateEmulator
+
+    def opened():
+        em = LabmateEmulator(EmulatorConfig(status_period_s=0.05, watchdog_s=1.0))
+        for n in (0, 1, 2):
+            em.receive(lm.sync(n), 0.0)
+        em.receive(lm.simple(lm.OPEN) + lm.enable(True), 0.0)
+        return em
+
+    # 1 s of wall time in which 8 s of simulated time pass (polled every 5 ms of wall time)
+    em, n_sim = opened(), 0
+    for k in range(200):
+        wall = k * 0.005
+        n_sim += len(lm.FrameParser().feed(em.poll(wall, (0.0, 0.0, 0.0), sim_now=8 * wall)))
+    assert 155 <= n_sim <= 165  # 20 per simulated second
+    em, n_wall = opened(), 0
+    for k in range(200):
+        n_wall += len(lm.FrameParser().feed(em.poll(k * 0.005, (0.0, 0.0, 0.0))))
+    assert 19 <= n_wall <= 21  # 20 per wall second
+    # the simulated clock standing still (waiting for a command): the wall-time stream keeps the link alive
+    em, n_paused = opened(), 0
+    for k in range(200):
+        n_paused += len(lm.FrameParser().feed(em.poll(k * 0.005, (0.0, 0.0, 0.0), sim_now=3.0)))
+    assert 19 <= n_paused <= 22

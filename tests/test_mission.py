@@ -153,6 +153,46 @@ def test_no_action_before_the_last_references_nor_with_low_confidence():
     assert m.behavior.kind == "turn" and m.node == "c1"
 
 
+def test_near_a_turning_nodes_end_the_servo_is_told_to_steer_on_odometry_but_not_at_a_pass():
+    """Within end_zone_m of a node where the corridor ends (a turn, a door, a stop, the route's end) the
+    follow request carries near_end: the guidelines meet the end wall there. A node driven straight
+    through (pass) does not end the corridor."""
+    topo = parse_map({
+        "format": "vnav-topomap", "version": 1, "name": "p", "start": "a", "tour": ["a", "b", "c", "d"],
+        "nodes": [{"name": "a"}, {"name": "b"}, {"name": "c", "action": {"kind": "turn", "angle_deg": -90}},
+                  {"name": "d"}],
+        "links": [{"name": n, "from": x, "to": y, "length_m": 10.0}
+                  for n, x, y in (("ab", "a", "b"), ("bc", "b", "c"), ("cd", "c", "d"))],
+    })
+    m = Mission(topo, MissionConfig(end_zone_m=4.0))
+    m.start_tour(0.0)
+    w = World(m)
+    seen = []  # (link, true s, near_end) of each follow request
+    last_id = None
+    while m.status == "running" and w.t < 300:
+        b = m.behavior
+        if b.behavior_id != last_id and b.kind == "follow_corridor":
+            seen.append((m.state().link, w.s_true, b.near_end))
+        last_id = b.behavior_id
+        w.step()
+    assert m.status == "succeeded", w.log
+    assert not any(near for link, _, near in seen if link == "ab")  # b is passed: no end there
+    for link in ("bc", "cd"):
+        first = [s for lk, s, near in seen if lk == link and near]
+        assert first, f"no near_end request on {link}: {seen}"
+        # from end_zone_m before the node on (the toy matcher starts a link up to 0.5 m early)
+        assert 10.0 - 4.0 - 0.6 <= first[0] <= 10.0 - 4.0 + 0.2
+        assert not any(near for lk, s, near in seen if lk == link and s < 10.0 - 4.0 - 0.6)
+    m2 = Mission(topo, MissionConfig(end_zone_m=0.0))  # off
+    m2.start_tour(0.0)
+    w2 = World(m2)
+    flags = set()
+    while m2.status == "running" and w2.t < 300:
+        flags.add(m2.behavior.near_end)
+        w2.step()
+    assert flags == {False}
+
+
 def test_door_stop_and_pass_actions():
     topo = parse_map({
         "format": "vnav-topomap", "version": 1, "name": "d", "start": "a", "tour": ["a", "b", "c", "d", "e"],
@@ -310,6 +350,31 @@ def test_known_reference_positions_put_the_turn_at_the_last_reference(odom_scale
         # Odometry alone (6 % long, 4 % short) would turn 0.54 m short or 0.4 m past the last reference
         # (9.6 m); the switches of the match anchor s, so the turn comes within centimetres of it.
         assert s == pytest.approx(9.6, abs=0.1)
+
+
+def test_a_matcher_that_switches_late_is_compensated_by_the_switch_lag():
+    """A matcher that names the next reference 0.15 m past the cells' boundary puts s that far behind the
+    robot, which then turns past the last reference; with switch_lag_m = 0.15 the turn is on it again."""
+    positions = {n: [float(i) for i in range(11)] for n in "ABCD"}
+
+    def turns(lag):
+        m = Mission(square_map(), MissionConfig(switch_lag_m=lag), positions=positions)
+        m.start_tour(0.0)
+        w = World(m)
+
+        def late():
+            link = w.route[w.link_i]
+            k = min(10, max(0, round(w.s_true - 0.15)))  # switches at k - 0.5 + 0.15
+            return PlaceEstimate(link=link.refs, ref_index=k, ref_count=11, confidence=0.9, state="tracking")
+
+        w.estimate = late
+        assert w.run_until(lambda: m.status != "running")
+        assert m.status == "succeeded", w.log
+        return [s for _, s, _ in w.turns]
+
+    late, fixed = turns(0.0), turns(0.15)
+    assert all(s > 10.08 for s in late)
+    assert all(s == pytest.approx(10.0, abs=0.06) for s in fixed)
 
 
 def test_a_matcher_lost_in_the_last_metre_still_confirms_the_node_by_dead_reckoning():
