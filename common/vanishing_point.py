@@ -51,6 +51,9 @@ Uncertainty (``sigma``: the 1-sigma error of ``x_v``, pixels), paper mode
     between the lines. ``sigma = sqrt(Cov_xx)``. Consensus mode uses the weighted least-squares covariance
     ``s^2 (A^T W A)^-1`` of its refinement, ``s^2`` from the weighted residuals.
 
+The consensus mode's per-pixel and per-segment loops are compiled (common/vp_kernels.py); this module is
+their order and the decisions between them.
+
 Coordinates: pixels of the input image, origin at the top-left pixel's centre, x right, y down. Images
 wider than ``work_width`` are first reduced by a power of two (area averaging); results are scaled back.
 ``delta_x`` is the mean of the two guidelines' crossings of the principal row ``cy`` minus ``x_v``
