@@ -77,13 +77,6 @@ _DIAG = np.eye(3, dtype=np.uint8)  # "\" : the right guideline's direction (1, 1
 _ANTI = np.ascontiguousarray(np.fliplr(_DIAG))  # "/" : the left guideline's direction (1, -1)
 # A fixed table of uniform numbers: RANSAC draws are deterministic and cost nothing to make.
 _U = np.random.default_rng(20260101).random(8192)
-_TRIU: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-
-
-def _triu(n: int) -> tuple[np.ndarray, np.ndarray]:
-    if n not in _TRIU:
-        _TRIU[n] = np.triu_indices(n, 1)
-    return _TRIU[n]
 
 
 @dataclass(frozen=True)
