@@ -55,6 +55,8 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
+from vnav.common import camera_model as cm
+
 KINDS = ("follow_corridor", "turn", "enter_door", "stop")
 TURNS = ("turn", "enter_door")  # enter_door: the servo turns to face the door by ``angle`` and reports done
 
@@ -95,7 +97,8 @@ class ControlParams:
     # pillar looks nearer than the wall and would bias it, so it is off by default.
     max_axis_drift_deg_m: float = 1.0  # the fitted drift of the axis in the odometry frame is clipped to this
     # (0: no drift model)
-    # camera (to turn pixels into angles)
+    # camera (to turn pixels into angles): s_u, pitch and cam_height are what the closed forms of
+    # common/camera_model.py read, so these parameters serve as their camera
     s_u: float = 166.3  # focal length, pixels (192 columns, 60 degrees)
     pitch: float = math.radians(10.0)
     width: int = 192
@@ -165,10 +168,8 @@ class CorridorTrack:
 
     def measure(self, heading: float, x_v: float, delta_x: float) -> tuple[float, float]:
         """(axis, offset) that one frame says."""
-        p = self.p
-        th = math.atan(x_v * math.cos(p.pitch) / p.s_u)  # heading relative to the axis (inverse of eq. 7)
-        off = (delta_x + x_v * math.sin(p.pitch) ** 2) * p.cam_height * math.cos(th) / (p.s_u * math.sin(p.pitch))
-        return heading - th, off
+        th = cm.heading_from_xv(self.p, x_v)  # heading relative to the axis (inverse of eq. 7)
+        return heading - th, cm.lateral_from_delta_x(self.p, delta_x, th)
 
     def axis(self, distance: float) -> float:
         d0, a0, slope = self._fit if self._fit is not None else (distance, 0.0, 0.0)
@@ -397,9 +398,7 @@ class HeadingController:
             self.heading_ref, self._ref_set = heading_at_image, True
         if distance is not None and self.track.ready and self.track.edges and p.floor_edge_window_m > 0:
             # eq. (8) on the track's offset (each wall's floor edge, filtered) instead of this frame's delta_x
-            th = math.atan(x_v * math.cos(p.pitch) / p.s_u)
-            dx = self.track.offset * p.s_u * math.sin(p.pitch) / (p.cam_height * math.cos(th)) \
-                - x_v * math.sin(p.pitch) ** 2
+            dx = cm.delta_x_closed(p, cm.heading_from_xv(p, x_v), self.track.offset)
             e_a = math.atan((x_v + p.offset_gain * dx) * math.cos(p.pitch) / p.s_u)
         # the error the robot would see if it already had the reference heading (x_v grows to the right
         # as the heading turns left: e_a ~ heading - axis)

@@ -7,8 +7,8 @@ file, or in ``NUMBA_CACHE_DIR`` where the source folder is read-only, as under s
 compiles them all once, about 20 s on two cores, and loads them from the cache in well under a second after
 that. ``make venv``, the test session and the vp process call it before any frame arrives.
 
-Every function here is the loop form of a numpy expression that the docstring names; the estimator's module
-doc says what the steps mean.
+Each function is the loop form of one step of the estimator, and its docstring says which; the
+estimator's module doc says what the steps mean.
 """
 
 from __future__ import annotations
@@ -578,18 +578,22 @@ def horizon_vote(mx, my, ux, uy, ln, vert, w, h, f, tol_deg, step_deg):
     tol = math.radians(tol_deg)
     for i in range(len(mx)):
         th = math.atan2(uy[i], ux[i])
-        e = np.empty(2)
+        e0 = e1 = 0.0
         for side in range(2):
             a = th + (2 * side - 1) * tol
             lx, ly = -math.sin(a), math.cos(a)
             lc = -(lx * mx[i] + ly * my[i])
             x0, x1, x2 = ly * lh2 - lc * lh1, lc * lh0 - lx * lh2, lx * lh1 - ly * lh0
             dx, dy = (x0 - w / 2.0 * x2) / f, (x1 - h / 2.0 * x2) / f
-            e[side] = math.atan2(dx * h2[0] + dy * h2[1] + x2 * h2[2], dx * h1[0] + dy * h1[1] + x2 * h1[2]) % quarter
-        span = (e[1] - e[0]) % quarter
-        lo = e[0]
+            e = math.atan2(dx * h2[0] + dy * h2[1] + x2 * h2[2], dx * h1[0] + dy * h1[1] + x2 * h1[2]) % quarter
+            if side == 0:
+                e0 = e
+            else:
+                e1 = e
+        span = (e1 - e0) % quarter
+        lo = e0
         if span > quarter / 2:
-            lo, span = e[1], quarter - span
+            lo, span = e1, quarter - span
         if span < math.radians(30.0):  # a line along the horizon points everywhere on it: no information
             diff[int(lo / step)] += ln[i]
             diff[int((lo + span) / step) + 1] -= ln[i]

@@ -93,6 +93,14 @@ class World:
         return PlaceEstimate(link=link.refs, ref_index=idx, ref_count=self.REFS, confidence=confidence,
                              state="tracking")
 
+    def hold(self, est: PlaceEstimate, frames: int) -> None:
+        """The robot standing still while the matcher says ``est``, for ``frames`` estimates."""
+        m = self.m
+        for _ in range(frames):
+            self.t += DT
+            m.on_place(est, self.t)
+            m.tick(self.t)
+
     def run_until(self, pred, seconds=200.0):
         end = self.t + seconds
         while self.t < end:
@@ -258,15 +266,9 @@ def test_stopped_at_an_end_a_restarted_matcher_naming_another_end_confirms_the_n
     assert w.run_until(lambda: m.status == "stopped_unconfirmed")
     other_middle = PlaceEstimate(link="C", ref_index=5, ref_count=11, confidence=0.95, state="relocalised")
     other_end = PlaceEstimate(link="C", ref_index=10, ref_count=11, confidence=0.95, state="relocalised")
-    for _ in range(20):
-        w.t += DT
-        m.on_place(other_middle, w.t)
-        m.tick(w.t)
+    w.hold(other_middle, 20)
     assert m.status == "stopped_unconfirmed" and m.behavior.kind == "stop"
-    for _ in range(m.config.confirm_count):
-        w.t += DT
-        m.on_place(other_end, w.t)
-        m.tick(w.t)
+    w.hold(other_end, m.config.confirm_count)
     w.log += m.pop_events()
     assert m.behavior.kind == "turn", w.log
     assert any("c1 confirmed" in e and "end walls look alike" in e for e in w.log)
@@ -288,15 +290,9 @@ def test_stopped_at_an_end_a_matcher_lost_between_look_alike_ends_confirms_the_n
                               top_k=[["C", 4, 1.0], ["B", 3, 1.1], ["D", 6, 1.2], ["A", 10, 1.3]])
     torn = PlaceEstimate(link="C", ref_index=10, ref_count=11, confidence=0.3, state="lost",
                          top_k=[["C", 10, 1.0], ["A", 10, 1.01], ["C", 9, 1.1]])
-    for _ in range(20):
-        w.t += DT
-        m.on_place(elsewhere, w.t)
-        m.tick(w.t)
+    w.hold(elsewhere, 20)
     assert m.status == "stopped_unconfirmed" and m.behavior.kind == "stop"
-    for _ in range(m.config.confirm_count):
-        w.t += DT
-        m.on_place(torn, w.t)
-        m.tick(w.t)
+    w.hold(torn, m.config.confirm_count)
     w.log += m.pop_events()
     assert m.behavior.kind == "turn", w.log
     assert any("c1 confirmed" in e and "lost" in e for e in w.log)

@@ -68,7 +68,7 @@ def _reference_segments(xs, ys, ex, ey, mg, h, w, p):
     ky, kx = np.nonzero(same)
     lb = lab[ky, kx]
     ky = ky % (h + 1)
-    m = mag_at = np.zeros((h, w))
+    mag_at = np.zeros((h, w))
     mag_at[ys, xs] = mg
     m = mag_at[ky, kx]
     s = np.bincount(lb, m, n)

@@ -121,16 +121,21 @@ def vp_msg(seq, x_v=96.0, valid=True, sigma=0.2, width=192, stamp_ns=None):
                           valid=valid, reason="ok" if valid else "too_few_points", mode="test")
 
 
-@pytest.mark.integration
-def test_servo_commands_every_vp_and_stops_without_camera(bus):
-    proc = bus.spawn("run", "servo", "--speed", "0.3")
+def servo_rig(bus):
+    """What a servo process sees and says: collectors of its commands and states, publishers of its inputs
+    (VP, behavior, odometry)."""
     node = bus.node()
     cmds, states = Collector(), Collector()
     node.subscribe(node.keys.cmd_vel, VelocityCommand, cmds)
     node.subscribe(node.keys.control_state, ServoState, states)
-    vp_pub = node.publisher(node.keys.vision_vp)
-    beh_pub = node.publisher(node.keys.behavior)
-    odom_pub = node.publisher(node.keys.odom)
+    return (cmds, states, node.publisher(node.keys.vision_vp), node.publisher(node.keys.behavior),
+            node.publisher(node.keys.odom))
+
+
+@pytest.mark.integration
+def test_servo_commands_every_vp_and_stops_without_camera(bus):
+    proc = bus.spawn("run", "servo", "--speed", "0.3")
+    cmds, states, vp_pub, beh_pub, odom_pub = servo_rig(bus)
     assert wait_for(lambda: cmds.msgs(), timeout=20), proc.log()  # periodic commands before any VP
     assert all(c.v == 0.0 and c.omega == 0.0 for c in cmds.msgs())  # stopped until told otherwise
     odom_pub.put(Odometry(theta=0.0))
@@ -173,13 +178,7 @@ def test_servo_commands_every_vp_and_stops_without_camera(bus):
 @pytest.mark.integration
 def test_servo_turns_by_an_angle_and_says_when_done(bus):
     proc = bus.spawn("run", "servo")
-    node = bus.node()
-    cmds, states = Collector(), Collector()
-    node.subscribe(node.keys.cmd_vel, VelocityCommand, cmds)
-    node.subscribe(node.keys.control_state, ServoState, states)
-    vp_pub = node.publisher(node.keys.vision_vp)
-    beh_pub = node.publisher(node.keys.behavior)
-    odom_pub = node.publisher(node.keys.odom)
+    cmds, states, vp_pub, beh_pub, odom_pub = servo_rig(bus)
     assert wait_for(lambda: cmds.msgs(), timeout=20), proc.log()
     heading = 0.0
     odom_pub.put(Odometry(theta=heading))
