@@ -177,3 +177,30 @@ def test_unit_environment_is_what_the_unit_sets():
     assert env["PYTHONUNBUFFERED"] == "1"
     assert "worker_threads" in env["ZENOH_RUNTIME"]
     assert deploy.unit_environment("vp") == {"PYTHONUNBUFFERED": "1", "NUMBA_CACHE_DIR": "/var/cache/vnav/numba"}
+
+
+# Profile options naming a file a process keeps across restarts: under systemd it must be inside a folder the
+# unit may write that outlives the process (its StateDirectory, or ReadWritePaths), never /tmp, which
+# PrivateTmp gives each run of the unit afresh.
+KEPT_FILES = {"state_file", "estop_file", "out"}
+
+
+@pytest.mark.parametrize("profile", sorted((deploy.DEPLOY / "profiles").glob("*.toml")), ids=lambda p: p.name)
+def test_files_a_profile_keeps_survive_a_restart_of_their_unit(profile):
+    from vnav.common.config import load_profile
+
+    checked = 0
+    for name, options in load_profile(profile).processes.items():
+        for key, value in options.items():
+            if key not in KEPT_FILES or not isinstance(value, str):
+                continue
+            assert not value.startswith("/tmp/"), f"{profile.name}: {name}.{key} = {value} is lost on a restart"
+            s = parse(deploy.DEPLOY / "systemd" / f"vnav-{name}.service")["Service"]
+            writable = [f"/var/lib/{d}" for d in s.get("StateDirectory", "").split()]
+            writable += s.get("ReadWritePaths", "").split()
+            assert any(value == w or value.startswith(w.rstrip("/") + "/") for w in writable), (
+                f"{profile.name}: {name}.{key} = {value} is outside what vnav-{name}.service may write ({writable})"
+            )
+            checked += 1
+    if profile.name == "robot.toml":  # the robot keeps its mission, its engaged e-stop and its recordings
+        assert checked >= 3
