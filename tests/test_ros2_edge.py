@@ -376,3 +376,62 @@ def test_the_ros2_demo_runs_the_edge_instead_of_the_serial_driver(tmp_path):
     procs = Demo(DemoOptions(out=tmp_path, ros2=True, ros2_layout="rmw_zenoh")).processes()
     assert "base" not in procs and procs["ros2"] == {"layout": "rmw_zenoh"}
     assert procs["sim"]["ros2"] is True and procs["sim"]["ros2_layout"] == "rmw_zenoh"
+
+
+# -- the ROS 2 tour, small: the simulator's ROS 2 base driven through the edge ---------------------------
+
+
+@pytest.mark.integration
+def test_the_simulated_ros2_base_drives_a_corridor_through_the_edge(tmp_path):
+    """What ``vnav demo --ros2`` runs, on two metres of corridor A: ``vnav run sim --ros2`` (lock-step, its
+    ROS 2 base and camera speaking CDR on their own keys) and ``vnav run ros2``, the frames answered on vnav's
+    bus as the servo answers them. The edge's frames drive the loop, its odometry reaches ``base/odom``, the
+    true pose runs along the corridor, and when the commands stop the edge's deadman (not the base's own
+    timeout) stops the base."""
+    bus = Bus(tmp_path)
+    try:
+        node = bus.node("servo")
+        odom, status = node.latest(topics.ODOM), node.latest(topics.BASE_STATUS)
+        poses: list = []
+        twists: list[tuple[float, tuple[float, float]]] = []  # what the base hears on its cmd_vel, and when
+        node.subscribe(topics.SIM_POSE, lambda p: p.frame_seq and poses.append((time.monotonic(), p)))
+        node._subs.append(  # the ROS 2 side's cmd_vel, as the emulated base hears it
+            node.session.declare_subscriber(
+                "cmd_vel", lambda s: twists.append((time.monotonic(), ros2.read_twist(s.payload.to_bytes())))
+            )
+        )
+        driving, commands = threading.Event(), node.publisher(topics.CMD_VEL)
+        driving.set()
+        node.subscribe(  # frame N of the edge's camera/image answered with image_seq N, as the servo does
+            topics.CAMERA_IMAGE,
+            lambda img: driving.is_set() and commands.put(VelocityCommand(v=0.6, source="test", image_seq=img.seq)),
+        )
+        sim = bus.spawn("run", "sim", "--ros2", "--seed", "3", "--world-level", "plain", "--step-timeout", "0.2")
+        edge = bus.spawn("run", "ros2")
+
+        def two_metres_or_dead():
+            return not (sim.alive() and edge.alive()) or (poses and poses[-1][1].x - poses[0][1].x >= 2.0)
+
+        assert wait_for(two_metres_or_dead, 40) and sim.alive() and edge.alive(), sim.log() + edge.log()
+        driving.clear()
+        t_stop = time.monotonic()
+        first = poses[0][1]
+        assert first.corridor == "A" and poses[-1][1].frame_seq > 40, "frames through the edge, answered in lock-step"
+        assert all(p.corridor == "A" and abs(p.lateral) < 0.1 for _t, p in poses), "along the corridor"
+        assert wait_for(lambda: any(t > t_stop and tw == (0.0, 0.0) for t, tw in twists), 1.0), twists[-5:]
+        zero_at = next(t for t, tw in twists if t > t_stop and tw == (0.0, 0.0))
+        assert zero_at - t_stop < 0.3 + 0.15, f"the edge's deadman sent zero {zero_at - t_stop:.2f} s after"
+        assert wait_for(lambda: (s := status.peek()) and s.deadman, 1.0), "base/status says the deadman stopped it"
+        # at rest: the frames go on (each waits --step-timeout for a command that never comes), the pose does not
+        n = len(poses)
+        assert wait_for(lambda: len(poses) >= n + 6, 5), sim.log()
+        rest = [p for _t, p in poses[-3:]]
+        assert max(abs(p.x - rest[-1].x) for p in rest) < 1e-4, "the base stopped"
+        travelled = rest[-1].x - first.x
+        o = odom.peek()
+        assert o is not None and abs(o.distance - travelled) < 0.05 + 0.03 * travelled, (o, travelled)
+        assert abs(o.x - travelled) < 0.05 + 0.03 * travelled and abs(o.y) < 0.1, "odometry in the start frame"
+        for p in (sim, edge):  # a handler that raised on a Zenoh thread leaves the process up, and its traceback
+            assert p.alive() and "Traceback" not in p.log(), p.log()
+    finally:
+        bus.close()
