@@ -3,9 +3,14 @@ back, and the safety rules of the last vnav stage before a ROS base. Free of the
 (``services/ros2.py``) feeds it and publishes what it returns; the CDR and keys are ``common/ros2.py``'s.
 
 ``Ros2Edge.command(cmd, now)`` and ``estop(msg, now)`` take vnav's inputs (any thread);
-``odometry(payload, now)`` and ``image(payload, compressed)`` take the ROS 2 samples (main loop; they raise
-``Ros2Error`` for a bad one, which the process counts); ``step(now)`` says what to send on ``cmd_vel`` now
-(or nothing) and the BaseStatus due; ``wait_s(now)`` how long the loop may sleep before the next step is due.
+``odometry(payload, now, stamp_ns)`` takes a ROS 2 Odometry (main loop; it raises ``Ros2Error`` for a bad
+one, which the process counts); ``step(now)`` says what to send on ``cmd_vel`` now (or nothing) and the
+BaseStatus due; ``wait_s(now)`` how long the loop may sleep before the next step is due.
+
+``EdgeLoop`` is one pass of the process's loop around it: ``on_odometry`` and ``on_image`` queue the ROS 2
+samples (Zenoh threads), ``step(now, wall_ns)`` turns the queued ones into vnav's ``Odometry`` and camera
+frame and thumbnail (``FrameConfig``: the sizes the camera process would publish), names the bad ones, and
+returns them with ``Ros2Edge.step``'s Twist and status.
 
 Safety (each rule tested in tests/test_ros2_edge.py):
 * deadman: no valid command for ``deadman_s`` (0.3 s), or past the command's own ``ttl_s`` when shorter,
@@ -25,11 +30,13 @@ from __future__ import annotations
 
 import math
 import threading
+from collections import deque
 from dataclasses import dataclass, field
 
 from vnav.common import ros2
+from vnav.common.camera_sources import to_gray
 from vnav.common.errors import VnavError
-from vnav.common.messages import BaseStatus, EStop, Odometry, VelocityCommand
+from vnav.common.messages import BaseStatus, EStop, Image, Odometry, VelocityCommand
 
 
 @dataclass(frozen=True)
@@ -236,3 +243,87 @@ class Ros2Edge:
         if self._capping:
             detail += " (capping commands)"
         return "ok", detail
+
+
+@dataclass(frozen=True)
+class FrameConfig:
+    """The frames the edge makes of the ROS camera's images: grey, at the sizes the camera process publishes."""
+
+    width: int = 192
+    height: int = 144
+    thumb_width: int = 64
+    thumb_height: int = 48
+    camera_id: str = "cam0"
+    compressed: bool = False  # the ROS topic is a CompressedImage (JPEG/PNG), not an Image
+
+    def __post_init__(self):
+        if min(self.width, self.height) < 8 or min(self.thumb_width, self.thumb_height) < 4:
+            raise VnavError("image sizes must be at least 8x8 (thumbnails 4x4)")
+
+    @property
+    def ros_type(self) -> str:
+        return ros2.COMPRESSED_IMAGE if self.compressed else ros2.IMAGE
+
+
+@dataclass
+class LoopStep:
+    """One pass of the edge's loop: what to publish on vnav's bus and on cmd_vel, and the ROS samples dropped."""
+
+    odometry: list[Odometry] = field(default_factory=list)  # for base/odom, in the order received
+    frame: tuple[Image, Image] | None = None  # camera/image and its camera/thumb (the thumbnail takes its seq)
+    invalid: list[tuple[str, str]] = field(default_factory=list)  # (key, why) of each bad ROS sample
+    twist: tuple[float, float] | None = None  # (v, omega) to send on cmd_vel now, or None
+    status: BaseStatus | None = None
+
+
+class EdgeLoop:
+    """The ROS 2 samples in, vnav's messages and the edge's decision out, one pass at a time (no bus)."""
+
+    def __init__(self, edge: Ros2Edge, frames: FrameConfig | None = None):
+        self.edge, self.frames = edge, frames or FrameConfig()
+        self.odom_in: deque[tuple[bytes, str]] = deque(maxlen=256)  # odometry is a stream: every sample
+        self.image_in: deque[tuple[bytes, str]] = deque(maxlen=1)  # frames are newest-only
+
+    # -- inputs (Zenoh threads) -------------------------------------------------------------------
+    def on_odometry(self, payload: bytes, key: str) -> None:
+        self.odom_in.append((payload, key))
+        self.edge.wake.set()
+
+    def on_image(self, payload: bytes, key: str) -> None:
+        self.image_in.append((payload, key))
+        self.edge.wake.set()
+
+    @property
+    def frame_waiting(self) -> bool:
+        return bool(self.image_in)
+
+    # -- the step ----------------------------------------------------------------------------------
+    def step(self, now: float, wall_ns: int) -> LoopStep:
+        """The queued odometry (first: the decision sees it fresh), the newest image, then the decision.
+        ``now`` is monotonic seconds, ``wall_ns`` the stamp of a sample that carries none."""
+        out = LoopStep()
+        while self.odom_in:
+            payload, key = self.odom_in.popleft()
+            try:
+                out.odometry.append(self.edge.odometry(payload, now, wall_ns))
+            except ros2.Ros2Error as e:
+                out.invalid.append((key, str(e)))
+        if self.image_in:
+            payload, key = self.image_in.pop()
+            try:
+                out.frame = self.frame(payload, wall_ns)
+            except ros2.Ros2Error as e:
+                out.invalid.append((key, str(e)))
+        decided = self.edge.step(now)
+        out.twist, out.status = decided.twist, decided.status
+        return out
+
+    def frame(self, payload: bytes, wall_ns: int) -> tuple[Image, Image]:
+        """The camera's frame and thumbnail of a ROS image (Ros2Error if it is not a valid one)."""
+        f = self.frames
+        read = ros2.read_compressed_image if f.compressed else ros2.read_image
+        gray, stamp = read(payload, self.edge.distro)
+        gray = to_gray(gray, f.width, f.height)
+        stamp = stamp or wall_ns
+        thumb = to_gray(gray, f.thumb_width, f.thumb_height)
+        return Image.from_array(gray, stamp, 0, f.camera_id), Image.from_array(thumb, stamp, 0, f.camera_id)

@@ -4,23 +4,21 @@ installed here: CDR over Zenoh on zenoh-bridge-ros2dds's keys (or rmw_zenoh's, `
 In: ``control/cmd_vel``, ``safety/estop``; ROS ``nav_msgs/msg/Odometry`` on ``--odom`` and
 ``sensor_msgs/msg/Image`` (or ``CompressedImage`` with ``--compressed``) on ``--image``. Out: ROS
 ``geometry_msgs/msg/Twist`` on ``--cmd-vel``; ``base/odom``, ``base/status``, ``camera/image`` and
-``camera/thumb`` as the base driver and the camera publish them. It stands in for both. The safety rules
-(deadman, no motion on stale odometry, e-stop hold, zero on shutdown) are ``common/ros2_edge.py``'s; what a
-ROS 2 user runs on their side is docs/ros2.md.
+``camera/thumb`` as the base driver and the camera publish them. It stands in for both. The loop's step
+(``EdgeLoop``: the ROS samples in, vnav's messages out) and the safety rules (deadman, no motion on stale
+odometry, e-stop hold, zero on shutdown) are ``common/ros2_edge.py``'s; what a ROS 2 user runs on their side
+is docs/ros2.md.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections import deque
 
 from vnav.common import ros2, topics
 from vnav.common.bus import BusConfig, Node, add_bus_arguments
-from vnav.common.camera_sources import to_gray
-from vnav.common.errors import VnavError
-from vnav.common.messages import Image
 from vnav.common.ros2_bus import Ros2Bus
-from vnav.common.ros2_edge import EdgeConfig, Ros2Edge
+from vnav.common.ros2_edge import EdgeConfig, EdgeLoop, FrameConfig, Ros2Edge
 
 
 def add_arguments(p):
@@ -51,12 +49,11 @@ def add_arguments(p):
 
 
 def run(args) -> int:
-    if min(args.width, args.height) < 8 or min(args.thumb_width, args.thumb_height) < 4:
-        raise VnavError("image sizes must be at least 8x8 (thumbnails 4x4)")
+    f = FrameConfig(args.width, args.height, args.thumb_width, args.thumb_height, args.camera_id, args.compressed)
     layout = ros2.Layout(args.layout, args.namespace, args.domain_id, args.distro)
     cfg = EdgeConfig(args.deadman, args.rate, args.zero_repeat, args.odom_timeout, args.max_speed, args.max_turn_rate)
     edge = Ros2Edge(cfg, args.distro, layout.key(args.cmd_vel, ros2.TWIST))
-    odom_in, image_in = deque(maxlen=256), deque(maxlen=1)  # odometry is a stream; frames are newest-only
+    loop = EdgeLoop(edge, f)
     with Node("ros2", BusConfig.from_args(args)) as node:
         ros = Ros2Bus(node, layout)
         twist_pub = ros.publisher(args.cmd_vel, ros2.TWIST)
@@ -64,32 +61,22 @@ def run(args) -> int:
         image_pub, thumb_pub = node.publisher(topics.CAMERA_IMAGE), node.publisher(topics.CAMERA_THUMB)
         node.subscribe(topics.CMD_VEL, lambda c: edge.command(c, time.monotonic()))
         node.subscribe(topics.ESTOP, lambda e: edge.estop(e, time.monotonic()))
-        ros.subscribe(args.odom, ros2.ODOMETRY, lambda p, k: (odom_in.append((p, k)), edge.wake.set()))
-        itype = ros2.COMPRESSED_IMAGE if args.compressed else ros2.IMAGE
+        ros.subscribe(args.odom, ros2.ODOMETRY, loop.on_odometry)
         if args.image:
-            ros.subscribe(args.image, itype, lambda p, k: (image_in.append((p, k)), edge.wake.set()))
+            ros.subscribe(args.image, f.ros_type, loop.on_image)
         ros.announce()
         print(f"ros2: {layout.kind} keys, cmd_vel on {twist_pub.key}", flush=True)
-        read_image = ros2.read_compressed_image if args.compressed else ros2.read_image
         try:
             while node.running:
-                now = time.monotonic()
-                while odom_in:
-                    payload, key = odom_in.popleft()
-                    try:
-                        odom_pub.put(edge.odometry(payload, now, time.time_ns()))
-                    except ros2.Ros2Error as e:
-                        node.invalid(key, str(e))
-                if image_in:
-                    payload, key = image_in.pop()
-                    try:
-                        with node.timed():
-                            image, thumb = frames(read_image(payload, args.distro), args)
-                            thumb_pub.seq = image_pub.put(image).seq - 1  # a thumbnail carries its frame's seq
-                            thumb_pub.put(thumb)
-                    except ros2.Ros2Error as e:
-                        node.invalid(key, str(e))
-                out = edge.step(now)
+                with node.timed() if loop.frame_waiting else contextlib.nullcontext():  # a frame's work
+                    out = loop.step(time.monotonic(), time.time_ns())
+                for odom in out.odometry:
+                    odom_pub.put(odom)
+                if out.frame is not None:
+                    thumb_pub.seq = image_pub.put(out.frame[0]).seq - 1  # a thumbnail carries its frame's seq
+                    thumb_pub.put(out.frame[1])
+                for key, why in out.invalid:
+                    node.invalid(key, why)
                 if out.twist is not None:
                     twist_pub.put(ros2.twist(*out.twist, args.distro))
                 if out.status is not None:
@@ -101,12 +88,3 @@ def run(args) -> int:
             for v, w in edge.close_twists():  # zero on the way out; if we die instead, the base's own timeout
                 twist_pub.put(ros2.twist(v, w, args.distro))
     return 0
-
-
-def frames(decoded, args) -> tuple[Image, Image]:
-    """The camera's frame and thumbnail of a decoded ROS image (grey, at the configured sizes)."""
-    gray, stamp = decoded
-    gray = to_gray(gray, args.width, args.height)
-    stamp = stamp or time.time_ns()
-    thumb = to_gray(gray, args.thumb_width, args.thumb_height)
-    return Image.from_array(gray, stamp, 0, args.camera_id), Image.from_array(thumb, stamp, 0, args.camera_id)

@@ -16,9 +16,10 @@ import pytest
 
 from tests.conftest import Bus, wait_for
 from vnav.common import ros2, topics
+from vnav.common.camera_sources import to_gray
 from vnav.common.errors import VnavError
 from vnav.common.messages import EStop, VelocityCommand
-from vnav.common.ros2_edge import EdgeConfig, Ros2Edge
+from vnav.common.ros2_edge import EdgeConfig, EdgeLoop, FrameConfig, Ros2Edge
 from vnav.common.ros2_emulator import Ros2BaseConfig, Ros2SimBase
 from vnav.common.sim_base import run_base_realtime
 
@@ -179,6 +180,40 @@ def test_odometry_is_in_the_start_frame_unwrapped():
     o = e.odometry(ros2.odometry(x, y, -math.pi + 0.1, 0.3, 0.2, 2), 0.1, 2)
     assert math.isclose(o.x, 1.0, abs_tol=1e-9) and abs(o.y) < 1e-9
     assert math.isclose(o.theta, 0.2, abs_tol=1e-9) and math.isclose(o.distance, 1.0, abs_tol=1e-9)
+
+
+def test_the_loop_step_turns_queued_samples_into_odometry_frames_and_twists():
+    loop = EdgeLoop(Ros2Edge(EdgeConfig()), FrameConfig(96, 72, 32, 24, camera_id="front"))
+    for i in range(3):  # every odometry sample, in order, with its own stamp
+        loop.on_odometry(ros2.odometry(0.1 * i, 0, 0, 0.2, 0, 1000 + i), "odom")
+    loop.on_odometry(b"\x00\x01\x00\x00junk", "odom")  # a bad one is named, the rest go on
+    old = np.zeros((144, 192), np.uint8)
+    img = (np.add.outer(np.arange(144), np.arange(192)) % 256).astype(np.uint8)
+    loop.on_image(ros2.image(old, 5), "camera/image_raw")
+    loop.on_image(ros2.image(img, 0), "camera/image_raw")  # newest only; no stamp: the wall clock's
+    assert loop.edge.wake.is_set() and loop.frame_waiting
+    out = loop.step(0.0, 777)
+    assert [o.stamp_ns for o in out.odometry] == [1000, 1001, 1002]
+    assert out.odometry[-1].x == pytest.approx(0.2) and out.odometry[-1].distance == pytest.approx(0.2)
+    assert [k for k, _why in out.invalid] == ["odom"] and loop.edge.odom_bad == 1
+    image, thumb = out.frame
+    assert (image.width, image.height, thumb.width, thumb.height) == (96, 72, 32, 24)
+    assert image.stamp_ns == thumb.stamp_ns == 777 and image.camera_id == "front"
+    assert np.array_equal(image.array(), to_gray(img, 96, 72))
+    assert out.twist == (0.0, 0.0) and out.status.state == "ok"  # the start is a stop; the base is heard
+    loop.edge.command(VelocityCommand(v=0.3, ttl_s=1.0), 0.01)
+    out = loop.step(0.01, 778)
+    assert out.twist == (0.3, 0.0) and out.frame is None and out.odometry == [] and not loop.frame_waiting
+    loop.on_image(b"\x00\x01\x00\x00junk", "camera/image_raw")
+    out = loop.step(0.02, 779)
+    assert out.frame is None and [k for k, _ in out.invalid] == ["camera/image_raw"]
+    jpeg = EdgeLoop(Ros2Edge(EdgeConfig()), FrameConfig(compressed=True))
+    jpeg.on_image(ros2.compressed_image(img, 9, quality=100), "camera/image_raw/compressed")
+    image, thumb = jpeg.step(0.0, 1).frame
+    assert image.stamp_ns == 9 and np.abs(image.array().astype(int) - img).mean() < 8
+    assert jpeg.frames.ros_type == ros2.COMPRESSED_IMAGE
+    with pytest.raises(VnavError, match="at least 8x8"):
+        FrameConfig(4, 4)
 
 
 # -- the real process against the emulated ROS 2 base -----------------------------------------------
