@@ -265,6 +265,12 @@ class Simulation:
         )
         return ("degraded" if em.watchdog_tripped else "ok"), detail
 
+    def link_line(self, reopened: bool = False) -> str:
+        """The base's link as the sim prints it at start and after a reopen: its stable name -> what it is now."""
+        port = self.base.port
+        what = "ros2 cmd_vel" if self.base.kind == "ros2" else f"{self.base.kind} port"
+        return f"{what}: {port.link} -> {port.name}" + (" (reopened)" if reopened else "")
+
     def close(self) -> None:
         self.base.close()
 

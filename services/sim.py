@@ -14,9 +14,11 @@ real time: on wall time alone odometry would reach the driver every ~15 cm of mo
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import signal
 import time
+from collections.abc import Callable
 
 from vnav.common import ros2, topics
 from vnav.common.base_backends import BASE_NAMES, profile
@@ -28,7 +30,7 @@ from vnav.common.obstacles import SENSOR_KITS, Crowd, SensedWorld, SensorKit
 from vnav.common.render import DEFAULT_WORLD_LEVEL, WORLD_LEVELS, Renderer, parse_world_set, world_level
 from vnav.common.ros2_emulator import Ros2BaseConfig, Ros2SimBase, ros2_image_topic
 from vnav.common.sim_base import SimBase, emulator_config
-from vnav.common.simulation import CLOCKS, THUMB_SIZE, SimClock, Simulation, start_pose
+from vnav.common.simulation import CLOCKS, THUMB_SIZE, SimClock, SimFrame, Simulation, start_pose
 from vnav.common.world import load_floor
 
 
@@ -123,34 +125,23 @@ def run(args) -> int:
 
     cv2.setNumThreads(1)  # one frame is too small to share out; threads only compete with the other processes
     sim = _simulation(args)  # a bad floor or option fails here, at once, before the bus is joined
-    link = "ros2 cmd_vel" if args.ros2 else f"{sim.base.kind} port"
-    print(f"{link}: {sim.base.port.link} -> {sim.base.port.name}", flush=True)
+    print(sim.link_line(), flush=True)
     try:
         with Node("sim", BusConfig.from_args(args)) as node:
-            if args.ros2:
-                sim.base.attach(node)  # the emulated ROS 2 base and camera speak CDR on their own keys
-            image_pub = node.publisher(topics.CAMERA_IMAGE)
-            thumb_pub = node.publisher(topics.CAMERA_THUMB)
+            put_frame = _camera(node, sim, args.ros2)
             pose_pub = node.publisher(topics.SIM_POSE)
             if sim.clock.lockstep:
                 node.subscribe(topics.CMD_VEL, sim.on_command)  # which command answers which frame
-            try:
+            with contextlib.suppress(ValueError):  # not the main thread: no reopen on SIGHUP
                 signal.signal(signal.SIGHUP, lambda *_: sim.request_reopen())
-            except ValueError:
-                pass
             while node.running and not sim.done:
                 out = sim.step(time.monotonic())
                 if out.reopened:
-                    print(f"{sim.base.kind} port: {sim.base.port.link} -> {sim.base.port.name} (reopened)", flush=True)
+                    print(sim.link_line(reopened=True), flush=True)
                 if out.frame_due:
                     with node.timed():
                         frame = sim.render()
-                    if args.ros2:  # the ROS 2 camera's frame: the edge makes vnav's frame and thumbnail of it
-                        sim.base.publish_frame(frame.image.array(), frame.image.stamp_ns)
-                    else:
-                        msg = image_pub.put(frame.image)
-                        thumb_pub.seq = msg.seq - 1  # a thumbnail carries the seq of its frame, as the camera's do
-                        thumb_pub.put(frame.thumb)
+                    put_frame(frame)
                     pose_pub.put(frame.pose)
                 elif out.pose is not None:
                     pose_pub.put(out.pose)
@@ -161,6 +152,21 @@ def run(args) -> int:
     finally:
         sim.close()
     return 0
+
+
+def _camera(node, sim: Simulation, ros2: bool) -> Callable[[SimFrame], None]:
+    """Where the frames go: vnav's camera topics, as the camera process publishes them, or (``--ros2``) the
+    ROS 2 camera's topic, of which the edge makes vnav's frame and thumbnail (the ROS 2 base joins the bus)."""
+    if ros2:
+        sim.base.attach(node)  # the emulated ROS 2 base and camera speak CDR on their own keys
+        return lambda frame: sim.base.publish_frame(frame.image.array(), frame.image.stamp_ns)
+    image_pub, thumb_pub = node.publisher(topics.CAMERA_IMAGE), node.publisher(topics.CAMERA_THUMB)
+
+    def put(frame: SimFrame) -> None:
+        thumb_pub.seq = image_pub.put(frame.image).seq - 1  # a thumbnail carries the seq of its frame
+        thumb_pub.put(frame.thumb)
+
+    return put
 
 
 def _simulation(args) -> Simulation:

@@ -13,6 +13,7 @@ from vnav.common.camera_model import CameraModel
 from vnav.common.errors import VnavError
 from vnav.common.messages import VelocityCommand
 from vnav.common.render import Renderer, RenderSettings
+from vnav.common.ros2_emulator import Ros2BaseConfig, Ros2SimBase
 from vnav.common.sim_base import SimBase
 from vnav.common.simulation import SIM_EPOCH_NS, SimClock, Simulation, start_pose
 from vnav.common.world import default_floor
@@ -96,6 +97,9 @@ def test_realtime_frames_come_at_the_frame_rate(make_sim):
     sim.request_reopen()
     assert sim.step(100.06).reopened  # a new pty behind the same link
     assert os.readlink(sim.base.port.link) == sim.base.port.name
+    assert sim.link_line(reopened=True) == f"labmate port: {sim.base.port.link} -> {sim.base.port.name} (reopened)"
+    ros = Simulation(sim.floor, sim.renderer, Ros2SimBase(Ros2BaseConfig()), SimClock())
+    assert ros.link_line() == "ros2 cmd_vel: cmd_vel -> cmd_vel"  # the key the ROS 2 base hears its Twists on
 
 
 def test_bad_clock_and_start_pose_are_one_line_errors():
