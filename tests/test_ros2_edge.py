@@ -441,7 +441,7 @@ def test_the_simulated_ros2_base_drives_a_corridor_through_the_edge(tmp_path):
             topics.CAMERA_IMAGE,
             lambda img: driving.is_set() and commands.put(VelocityCommand(v=0.6, source="test", image_seq=img.seq)),
         )
-        sim = bus.spawn("run", "sim", "--ros2", "--seed", "3", "--world-level", "plain", "--step-timeout", "0.2")
+        sim = bus.spawn("run", "sim", "--ros2", "--seed", "3", "--world-level", "plain", "--step-timeout", "0.1")
         edge = bus.spawn("run", "ros2")
 
         def two_metres_or_dead():
@@ -458,8 +458,9 @@ def test_the_simulated_ros2_base_drives_a_corridor_through_the_edge(tmp_path):
         assert zero_at - t_stop < 0.3 + 0.15, f"the edge's deadman sent zero {zero_at - t_stop:.2f} s after"
         assert wait_for(lambda: (s := status.peek()) and s.deadman, 1.0), "base/status says the deadman stopped it"
         # at rest: the frames go on (each waits --step-timeout for a command that never comes), the pose does not
+        # (from 0.6 m/s at the base's 3 m/s^2 the stop takes 0.2 s, 3 frames; the last 3 of 8 are well after)
         n = len(poses)
-        assert wait_for(lambda: len(poses) >= n + 6, 5), sim.log()
+        assert wait_for(lambda: len(poses) >= n + 8, 5), sim.log()
         rest = [p for _t, p in poses[-3:]]
         assert max(abs(p.x - rest[-1].x) for p in rest) < 1e-4, "the base stopped"
         travelled = rest[-1].x - first.x
