@@ -16,9 +16,10 @@ import pytest
 
 from tests.conftest import Bus, wait_for
 from vnav.common import ros2, topics
+from vnav.common.camera_sources import to_gray
 from vnav.common.errors import VnavError
 from vnav.common.messages import EStop, VelocityCommand
-from vnav.common.ros2_edge import EdgeConfig, Ros2Edge
+from vnav.common.ros2_edge import EdgeConfig, EdgeLoop, FrameConfig, Ros2Edge
 from vnav.common.ros2_emulator import Ros2BaseConfig, Ros2SimBase
 from vnav.common.sim_base import run_base_realtime
 
@@ -179,6 +180,40 @@ def test_odometry_is_in_the_start_frame_unwrapped():
     o = e.odometry(ros2.odometry(x, y, -math.pi + 0.1, 0.3, 0.2, 2), 0.1, 2)
     assert math.isclose(o.x, 1.0, abs_tol=1e-9) and abs(o.y) < 1e-9
     assert math.isclose(o.theta, 0.2, abs_tol=1e-9) and math.isclose(o.distance, 1.0, abs_tol=1e-9)
+
+
+def test_the_loop_step_turns_queued_samples_into_odometry_frames_and_twists():
+    loop = EdgeLoop(Ros2Edge(EdgeConfig()), FrameConfig(96, 72, 32, 24, camera_id="front"))
+    for i in range(3):  # every odometry sample, in order, with its own stamp
+        loop.on_odometry(ros2.odometry(0.1 * i, 0, 0, 0.2, 0, 1000 + i), "odom")
+    loop.on_odometry(b"\x00\x01\x00\x00junk", "odom")  # a bad one is named, the rest go on
+    old = np.zeros((144, 192), np.uint8)
+    img = (np.add.outer(np.arange(144), np.arange(192)) % 256).astype(np.uint8)
+    loop.on_image(ros2.image(old, 5), "camera/image_raw")
+    loop.on_image(ros2.image(img, 0), "camera/image_raw")  # newest only; no stamp: the wall clock's
+    assert loop.edge.wake.is_set() and loop.frame_waiting
+    out = loop.step(0.0, 777)
+    assert [o.stamp_ns for o in out.odometry] == [1000, 1001, 1002]
+    assert out.odometry[-1].x == pytest.approx(0.2) and out.odometry[-1].distance == pytest.approx(0.2)
+    assert [k for k, _why in out.invalid] == ["odom"] and loop.edge.odom_bad == 1
+    image, thumb = out.frame
+    assert (image.width, image.height, thumb.width, thumb.height) == (96, 72, 32, 24)
+    assert image.stamp_ns == thumb.stamp_ns == 777 and image.camera_id == "front"
+    assert np.array_equal(image.array(), to_gray(img, 96, 72))
+    assert out.twist == (0.0, 0.0) and out.status.state == "ok"  # the start is a stop; the base is heard
+    loop.edge.command(VelocityCommand(v=0.3, ttl_s=1.0), 0.01)
+    out = loop.step(0.01, 778)
+    assert out.twist == (0.3, 0.0) and out.frame is None and out.odometry == [] and not loop.frame_waiting
+    loop.on_image(b"\x00\x01\x00\x00junk", "camera/image_raw")
+    out = loop.step(0.02, 779)
+    assert out.frame is None and [k for k, _ in out.invalid] == ["camera/image_raw"]
+    jpeg = EdgeLoop(Ros2Edge(EdgeConfig()), FrameConfig(compressed=True))
+    jpeg.on_image(ros2.compressed_image(img, 9, quality=100), "camera/image_raw/compressed")
+    image, thumb = jpeg.step(0.0, 1).frame
+    assert image.stamp_ns == 9 and np.abs(image.array().astype(int) - img).mean() < 8
+    assert jpeg.frames.ros_type == ros2.COMPRESSED_IMAGE
+    with pytest.raises(VnavError, match="at least 8x8"):
+        FrameConfig(4, 4)
 
 
 # -- the real process against the emulated ROS 2 base -----------------------------------------------
@@ -376,3 +411,63 @@ def test_the_ros2_demo_runs_the_edge_instead_of_the_serial_driver(tmp_path):
     procs = Demo(DemoOptions(out=tmp_path, ros2=True, ros2_layout="rmw_zenoh")).processes()
     assert "base" not in procs and procs["ros2"] == {"layout": "rmw_zenoh"}
     assert procs["sim"]["ros2"] is True and procs["sim"]["ros2_layout"] == "rmw_zenoh"
+
+
+# -- the ROS 2 tour, small: the simulator's ROS 2 base driven through the edge ---------------------------
+
+
+@pytest.mark.integration
+def test_the_simulated_ros2_base_drives_a_corridor_through_the_edge(tmp_path):
+    """What ``vnav demo --ros2`` runs, on two metres of corridor A: ``vnav run sim --ros2`` (lock-step, its
+    ROS 2 base and camera speaking CDR on their own keys) and ``vnav run ros2``, the frames answered on vnav's
+    bus as the servo answers them. The edge's frames drive the loop, its odometry reaches ``base/odom``, the
+    true pose runs along the corridor, and when the commands stop the edge's deadman (not the base's own
+    timeout) stops the base."""
+    bus = Bus(tmp_path)
+    try:
+        node = bus.node("servo")
+        odom, status = node.latest(topics.ODOM), node.latest(topics.BASE_STATUS)
+        poses: list = []
+        twists: list[tuple[float, tuple[float, float]]] = []  # what the base hears on its cmd_vel, and when
+        node.subscribe(topics.SIM_POSE, lambda p: p.frame_seq and poses.append((time.monotonic(), p)))
+        node._subs.append(  # the ROS 2 side's cmd_vel, as the emulated base hears it
+            node.session.declare_subscriber(
+                "cmd_vel", lambda s: twists.append((time.monotonic(), ros2.read_twist(s.payload.to_bytes())))
+            )
+        )
+        driving, commands = threading.Event(), node.publisher(topics.CMD_VEL)
+        driving.set()
+        node.subscribe(  # frame N of the edge's camera/image answered with image_seq N, as the servo does
+            topics.CAMERA_IMAGE,
+            lambda img: driving.is_set() and commands.put(VelocityCommand(v=0.6, source="test", image_seq=img.seq)),
+        )
+        sim = bus.spawn("run", "sim", "--ros2", "--seed", "3", "--world-level", "plain", "--step-timeout", "0.1")
+        edge = bus.spawn("run", "ros2")
+
+        def two_metres_or_dead():
+            return not (sim.alive() and edge.alive()) or (poses and poses[-1][1].x - poses[0][1].x >= 2.0)
+
+        assert wait_for(two_metres_or_dead, 40) and sim.alive() and edge.alive(), sim.log() + edge.log()
+        driving.clear()
+        t_stop = time.monotonic()
+        first = poses[0][1]
+        assert first.corridor == "A" and poses[-1][1].frame_seq > 40, "frames through the edge, answered in lock-step"
+        assert all(p.corridor == "A" and abs(p.lateral) < 0.1 for _t, p in poses), "along the corridor"
+        assert wait_for(lambda: any(t > t_stop and tw == (0.0, 0.0) for t, tw in twists), 1.0), twists[-5:]
+        zero_at = next(t for t, tw in twists if t > t_stop and tw == (0.0, 0.0))
+        assert zero_at - t_stop < 0.3 + 0.15, f"the edge's deadman sent zero {zero_at - t_stop:.2f} s after"
+        assert wait_for(lambda: (s := status.peek()) and s.deadman, 1.0), "base/status says the deadman stopped it"
+        # at rest: the frames go on (each waits --step-timeout for a command that never comes), the pose does not
+        # (from 0.6 m/s at the base's 3 m/s^2 the stop takes 0.2 s, 3 frames; the last 3 of 8 are well after)
+        n = len(poses)
+        assert wait_for(lambda: len(poses) >= n + 8, 5), sim.log()
+        rest = [p for _t, p in poses[-3:]]
+        assert max(abs(p.x - rest[-1].x) for p in rest) < 1e-4, "the base stopped"
+        travelled = rest[-1].x - first.x
+        o = odom.peek()
+        assert o is not None and abs(o.distance - travelled) < 0.05 + 0.03 * travelled, (o, travelled)
+        assert abs(o.x - travelled) < 0.05 + 0.03 * travelled and abs(o.y) < 0.1, "odometry in the start frame"
+        for p in (sim, edge):  # a handler that raised on a Zenoh thread leaves the process up, and its traceback
+            assert p.alive() and "Traceback" not in p.log(), p.log()
+    finally:
+        bus.close()
