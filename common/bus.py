@@ -288,6 +288,13 @@ class Node:
         self.session = None
         self._token = None
 
+    @classmethod
+    def client(cls, name: str, config: BusConfig, **overrides) -> Node:
+        """A command-line tool's quiet node: no health, no liveliness token, no waiting for a router (a tool
+        says itself when nothing answers), and the tool keeps its own signal handling."""
+        opts = dict(wait_for_router=False, health_period_s=None, liveliness=False, handle_signals=False)
+        return cls(name, config, **{**opts, **overrides})
+
     # -- lifecycle -----------------------------------------------------------------------------
     def __enter__(self) -> Node:
         self.open()

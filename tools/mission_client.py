@@ -125,14 +125,7 @@ def run(args) -> int:
         raise VnavError("--via goes with set only")
     action = {"start": "tour", "set": "set_node"}.get(args.action, args.action)
     cmd = MissionCommand(action=action, node=args.node or "", link=args.via)
-    with Node(
-        "mission-client",
-        BusConfig.from_args(args),
-        wait_for_router=False,
-        health_period_s=None,
-        handle_signals=False,
-        liveliness=False,
-    ) as node:
+    with Node.client("mission-client", BusConfig.from_args(args)) as node:
         st = request(node, cmd, args.timeout)
         print(json.dumps(state_dict(st)) if args.json else describe(st), flush=True)
         if not args.wait:

@@ -95,14 +95,7 @@ def _warm_up(node: Node) -> None:
     key = f"{WARM_KEY}/{node.config.robot}"
     got = threading.Event()
     try:
-        with Node(
-            "replay-warmup",
-            node.config,
-            health_period_s=None,
-            liveliness=False,
-            handle_signals=False,
-            wait_for_router=False,
-        ) as sink:
+        with Node.client("replay-warmup", node.config) as sink:
             sink.session.declare_subscriber(key, lambda _sample: got.set())
             pub = node.session.declare_publisher(key)
             for _ in range(20):

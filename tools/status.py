@@ -89,14 +89,7 @@ def collect(node: Node, wait_s: float) -> dict:
 
 
 def run(args) -> int:
-    with Node(
-        "status",
-        BusConfig.from_args(args),
-        wait_for_router=False,
-        health_period_s=None,
-        liveliness=False,
-        handle_signals=False,
-    ) as node:
+    with Node.client("status", BusConfig.from_args(args)) as node:
         procs = collect(node, args.wait)
     if args.json:
         print(json.dumps({"robot": args.robot, "processes": procs}))

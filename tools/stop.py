@@ -35,7 +35,7 @@ def run(args) -> int:
     if not (0.1 <= args.timeout <= 60):
         raise VnavError(f"--timeout {args.timeout}: use 0.1..60 s")
     # no waiting for the router: an e-stop that cannot be delivered says so within --timeout
-    with Node("stop", BusConfig.from_args(args), wait_for_router=False, health_period_s=None, liveliness=False) as node:
+    with Node.client("stop", BusConfig.from_args(args), handle_signals=True) as node:
         stopper = EStopper(node, args.source[:32])
         t0 = time.monotonic()
         wall0 = time.time()
