@@ -143,6 +143,9 @@ class VPParams:
     # pitch is not known (docs/vanishing-point.md: how it was chosen, leave-one-out).
     sigma_uncalibrated_deg: float = 0.75
     seg_sigma_px: float = 0.5  # edge localisation noise of a segment's pixels (working pixels), for sigma
+    # supports this close (working px, across, at the farther one) in direction from the VP are pieces of one
+    # image line for sigma: half the widest edge band a support may have (seg_max_width)
+    same_line_px: float = 3.0
     # The camera's mounting, when known (a robot's camera; None for a photograph): the horizon row and the
     # verticals' VP follow from the pitch, so the forward VP must lie on that horizon (within
     # horizon_known_tol_deg: what the pitch calibration and the robot's rocking leave) and lines that point
@@ -772,17 +775,39 @@ def _propagated_sigma(v0, v1, mx, my, ux, uy, ln, inl, p: VPParams) -> tuple[flo
     nx, ny, lk = -uy[k], ux[k], np.maximum(ln[k], 1.0)
     ddx, ddy = v0 - mx[k], v1 - my[k]
     d2 = ddx * ddx + ddy * ddy
-    var = p.seg_sigma_px**2 * (1.0 / lk + 12.0 * d2 / lk**3)
+    info = 1.0 / (p.seg_sigma_px**2 * (1.0 / lk + 12.0 * d2 / lk**3))  # each support's edge noise
+    res = nx * ddx + ny * ddy
+    # One image line is often several supports: pieces broken by a door or a light, and the same edge found
+    # in both direction partitions. Their edge noise is independent, but what makes a line miss the VP (its
+    # scene line not quite along the corridor, a lens's bending) is the line's, shared by its pieces: so the
+    # pieces of one line (the same direction from the VP, within same_line_px at the farther one) are one
+    # measurement, their edge information summed, one residual, one direction uncertainty.
+    ang = np.arctan2(-ddy, -ddx)
+    order = np.argsort(ang, kind="stable")
+    d = np.sqrt(d2)
+    gap = np.diff(ang[order]) * np.maximum(d[order[1:]], d[order[:-1]])
+    label = np.empty(len(k), np.intp)
+    label[order] = np.concatenate(([0], np.cumsum(gap > p.same_line_px)))
+    ng = int(label.max()) + 1 if len(k) else 0
+    sign = np.where(nx * nx[order[0]] + ny * ny[order[0]] >= 0, 1.0, -1.0) if len(k) else nx
+    g_info = np.bincount(label, info, ng)
+    g_nx = np.bincount(label, info * nx * sign, ng)
+    g_ny = np.bincount(label, info * ny * sign, ng)
+    norm = np.hypot(g_nx, g_ny)
+    g_nx, g_ny = g_nx / norm, g_ny / norm
+    g_res = np.bincount(label, info * res * sign, ng) / g_info
+    var = 1.0 / g_info
     if p.pitch_deg is None:  # an uncalibrated camera: each line's direction uncertain by an angle
-        var = var + d2 * math.tan(math.radians(p.sigma_uncalibrated_deg)) ** 2
+        g_d2 = np.full(ng, np.inf)
+        np.minimum.at(g_d2, label, d2)
+        var = var + g_d2 * math.tan(math.radians(p.sigma_uncalibrated_deg)) ** 2
     wt = 1.0 / var
-    a00, a01, a11 = float(wt @ (nx * nx)), float(wt @ (nx * ny)), float(wt @ (ny * ny))
+    a00, a01, a11 = float(wt @ (g_nx * g_nx)), float(wt @ (g_nx * g_ny)), float(wt @ (g_ny * g_ny))
     det = a00 * a11 - a01 * a01
     if not det > 0:
         return math.inf, math.inf
-    res = nx * ddx + ny * ddy
-    dof = len(k) - 2
-    chi2 = float(wt @ (res * res))
+    dof = ng - 2
+    chi2 = float(wt @ (g_res * g_res))
     scale = max(1.0, chi2 / dof) if dof > 0 else 1.0
     f2 = p.sigma_floor_consensus**2
     return math.sqrt(scale * a11 / det + f2), math.sqrt(scale * a00 / det + f2)
