@@ -154,6 +154,8 @@ class VPParams:
     pitch_deg: float | None = None
     cam_height: float | None = None
     horizon_known_tol_deg: float = 2.0
+    # ... and as a measurement of the VP (one sigma; half that gate, as the Manhattan check takes its prior)
+    horizon_sigma_deg: float = 1.0
     vertical_known_tol_deg: float = 2.0
     skirting_max_m: float = 0.3  # the highest a skirting board or a wall's lowest stripe is (floor-edge rule)
     # floor edges that put the walls closer together than this are no corridor's (a door's edge and a wall's,
@@ -624,7 +626,7 @@ def vp_from_segments(segs: np.ndarray, w: int, h: int, p: VPParams = DEFAULT_PAR
         sel = sel[:, ~_pointing_at_vertical(sel, vert, w, h, p.focal_share * w, q.vertical_known)]
     mx, my, ux, uy, ln, _, st = sel
     m = sel.shape[1]
-    if m < p.min_segments:
+    if m < (2 if known else p.min_segments):  # a known horizon: two lines can fix the VP (below)
         return _invalid("too_few_points", support=m)
     vx, vy, score, crossing = vp_kernels.scored_hypotheses(
         mx,
@@ -699,7 +701,10 @@ def vp_from_segments(segs: np.ndarray, w: int, h: int, p: VPParams = DEFAULT_PAR
     # a known horizon is one more constraint: two lines that meet on it, one on each side, are a corridor's VP
     if r.support < (2 if known else p.min_segments) or not has_cov:
         return r
-    r.sigma, r.sigma_y = _propagated_sigma(v0, v1, mx, my, ux, uy, ln, inl, p)
+    horizon = _known_horizon(vert, w, h, p) if known else None
+    lines_vp = (v0, v1)  # the lines' own VP, for the horizon test below
+    v0, v1, r.sigma, r.sigma_y = _propagated_sigma(v0, v1, mx, my, ux, uy, ln, inl, p, horizon)
+    r.x_v, r.y_v = v0, v1
     # spread: the sine of the angle between two equal bundles of the support's directions; a VP seen
     # through near-parallel lines only is ill-posed
     r.left, r.right = _floor_edges(v0, v1, mx, my, st, inl, p, pixels)
@@ -710,7 +715,7 @@ def vp_from_segments(segs: np.ndarray, w: int, h: int, p: VPParams = DEFAULT_PAR
     if r.support < p.min_segments and (r.left is None or r.right is None):
         return r  # too_few_points: a few lines on one side meet anywhere on the horizon
     r = _check(r, w, h, p, spread)
-    if r.valid and known and _horizon_sine(v0, v1, vert, w, h, p.focal_share * w) > q.horizon_known:
+    if r.valid and known and _horizon_sine(*lines_vp, vert, w, h, p.focal_share * w) > q.horizon_known:
         r.valid, r.reason = False, "off_horizon"  # the refinement left the horizon: lines of something else
     return r
 
@@ -764,13 +769,27 @@ def _sines(p: VPParams) -> _Sines:
     return _SINES[id(p)][1]
 
 
-def _propagated_sigma(v0, v1, mx, my, ux, uy, ln, inl, p: VPParams) -> tuple[float, float]:
-    """(sigma_x, sigma_y) of the VP (v0, v1) from its supporting segments (``inl``), each a line fit to
+def _known_horizon(vert: np.ndarray, w: int, h: int, p: VPParams) -> tuple[float, float, float, float]:
+    """The horizon of a camera of known pitch as a measurement of the VP: ``(nx, ny, b, var)``, the line
+    ``nx x + ny y = b`` (working pixels, principal point at the centre, as the horizon test) and its variance
+    across: ``horizon_sigma_deg`` at the focal length."""
+    f = p.focal_share * w
+    norm = math.hypot(vert[0], vert[1])
+    nx, ny = vert[0] / norm, vert[1] / norm
+    b = nx * w / 2.0 + ny * h / 2.0 - f * vert[2] / norm
+    return nx, ny, b, (f * math.tan(math.radians(p.horizon_sigma_deg))) ** 2
+
+
+def _propagated_sigma(v0, v1, mx, my, ux, uy, ln, inl, p: VPParams, horizon=None) -> tuple[float, float, float, float]:
+    """The VP and its (sigma_x, sigma_y) from its supporting segments (``inl``) near (v0, v1), each a line fit to
     about ``length`` edge localisations of noise ``seg_sigma_px``: its lateral uncertainty where it reaches
     the VP, at distance ``d`` from its centre, is ``s_e^2 (1/L + 12 d^2 / L^3)`` (a line fit's offset and
     slope). The VP's covariance is the inverse of the summed information ``n n^T / s_i^2`` of the lines,
     scaled up by their disagreement (chi^2 per degree of freedom, when above 1: clutter among the support,
-    a line that is not quite the corridor's), plus a floor in quadrature."""
+    a line that is not quite the corridor's), plus a floor in quadrature. With a known ``horizon``
+    (``_known_horizon``) the VP is also a point of that line, a measurement of its own variance: the VP
+    returned is the least-squares point of the lines and the horizon under these variances (the estimate
+    whose error sigma describes), one step from (v0, v1), where the lines are linear."""
     k = np.nonzero(inl)[0]
     nx, ny, lk = -uy[k], ux[k], np.maximum(ln[k], 1.0)
     ddx, ddy = v0 - mx[k], v1 - my[k]
@@ -803,14 +822,26 @@ def _propagated_sigma(v0, v1, mx, my, ux, uy, ln, inl, p: VPParams) -> tuple[flo
         var = var + g_d2 * math.tan(math.radians(p.sigma_uncalibrated_deg)) ** 2
     wt = 1.0 / var
     a00, a01, a11 = float(wt @ (g_nx * g_nx)), float(wt @ (g_nx * g_ny)), float(wt @ (g_ny * g_ny))
+    # normal equations for a step dv from (v0, v1): each line's residual there is g_res + n . dv
+    b0, b1 = -float(wt @ (g_nx * g_res)), -float(wt @ (g_ny * g_res))
+    if horizon is not None:
+        hx, hy, hb, hvar = horizon
+        h_res = hx * v0 + hy * v1 - hb
+        a00, a01, a11 = a00 + hx * hx / hvar, a01 + hx * hy / hvar, a11 + hy * hy / hvar
+        b0, b1 = b0 - hx * h_res / hvar, b1 - hy * h_res / hvar
     det = a00 * a11 - a01 * a01
     if not det > 0:
-        return math.inf, math.inf
+        return v0, v1, math.inf, math.inf
+    d0, d1 = (a11 * b0 - a01 * b1) / det, (a00 * b1 - a01 * b0) / det
+    g_res = g_res + g_nx * d0 + g_ny * d1
     dof = ng - 2
     chi2 = float(wt @ (g_res * g_res))
+    if horizon is not None:
+        dof += 1
+        chi2 += (h_res + hx * d0 + hy * d1) ** 2 / hvar
     scale = max(1.0, chi2 / dof) if dof > 0 else 1.0
     f2 = p.sigma_floor_consensus**2
-    return math.sqrt(scale * a11 / det + f2), math.sqrt(scale * a00 / det + f2)
+    return v0 + d0, v1 + d1, math.sqrt(scale * a11 / det + f2), math.sqrt(scale * a00 / det + f2)
 
 
 def _known_vertical(p: VPParams) -> np.ndarray:
