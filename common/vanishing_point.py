@@ -789,7 +789,8 @@ def _propagated_sigma(v0, v1, mx, my, ux, uy, ln, inl, p: VPParams, horizon=None
     a line that is not quite the corridor's), plus a floor in quadrature. With a known ``horizon``
     (``_known_horizon``) the VP is also a point of that line, a measurement of its own variance: the VP
     returned is the least-squares point of the lines and the horizon under these variances (the estimate
-    whose error sigma describes), one step from (v0, v1), where the lines are linear."""
+    whose error sigma describes), one step from (v0, v1), where the lines are linear; without it (v0, v1)
+    stands."""
     k = np.nonzero(inl)[0]
     nx, ny, lk = -uy[k], ux[k], np.maximum(ln[k], 1.0)
     ddx, ddy = v0 - mx[k], v1 - my[k]
@@ -800,7 +801,8 @@ def _propagated_sigma(v0, v1, mx, my, ux, uy, ln, inl, p: VPParams, horizon=None
     # in both direction partitions. Their edge noise is independent, but what makes a line miss the VP (its
     # scene line not quite along the corridor, a lens's bending) is the line's, shared by its pieces: so the
     # pieces of one line (the same direction from the VP, within same_line_px at the farther one) are one
-    # measurement, their edge information summed, one residual, one direction uncertainty.
+    # measurement, their edge information summed (once for pixels found twice), one residual, one direction
+    # uncertainty.
     ang = np.arctan2(-ddy, -ddx)
     order = np.argsort(ang, kind="stable")
     d = np.sqrt(d2)
@@ -810,6 +812,18 @@ def _propagated_sigma(v0, v1, mx, my, ux, uy, ln, inl, p: VPParams, horizon=None
     ng = int(label.max()) + 1 if len(k) else 0
     sign = np.where(nx * nx[order[0]] + ny * ny[order[0]] >= 0, 1.0, -1.0) if len(k) else nx
     g_info = np.bincount(label, info, ng)
+    # ... but the same pixels found twice are one measurement: a group's information is scaled by the share
+    # of its pieces' length that is distinct (the union of their extents along the line over their sum)
+    counts = np.bincount(label, minlength=ng)
+    for g in np.nonzero(counts > 1)[0]:
+        q = np.nonzero(label == g)[0]
+        lo, hi = d[q] - lk[q] / 2, d[q] + lk[q] / 2
+        o = np.argsort(lo)
+        union, end = 0.0, -math.inf
+        for a, b in zip(lo[o], hi[o], strict=True):
+            union += max(0.0, b - max(a, end))
+            end = max(end, b)
+        g_info[g] *= union / float(lk[q].sum())
     g_nx = np.bincount(label, info * nx * sign, ng)
     g_ny = np.bincount(label, info * ny * sign, ng)
     norm = np.hypot(g_nx, g_ny)
@@ -833,6 +847,8 @@ def _propagated_sigma(v0, v1, mx, my, ux, uy, ln, inl, p: VPParams, horizon=None
     if not det > 0:
         return v0, v1, math.inf, math.inf
     d0, d1 = (a11 * b0 - a01 * b1) / det, (a00 * b1 - a01 * b0) / det
+    if horizon is None:  # the lines alone: the refinement's point stands (its weights did better on photographs)
+        d0 = d1 = 0.0
     g_res = g_res + g_nx * d0 + g_ny * d1
     dof = ng - 2
     chi2 = float(wt @ (g_res * g_res))

@@ -418,3 +418,55 @@ def test_params_for_a_field_of_view():
 
     with pytest.raises(VnavError, match="--hfov-deg 200"):
         vp.params_for_hfov(200.0)
+
+
+def _segments_through(v, specs):
+    """Segments (rows x, y, ux, uy, length) on lines through the point ``v``: each spec (angle deg, distance of
+    the centre from v, length), the angle from v (y down)."""
+    rows = []
+    for ang, dist, length in specs:
+        a = math.radians(ang)
+        u = (math.cos(a), math.sin(a))
+        rows.append([v[0] + dist * u[0], v[1] + dist * u[1], u[0], u[1], length])
+    return np.array(rows)
+
+
+def _sigma_of(segs, p, v):
+    inl = np.ones(len(segs), bool)
+    mx, my, ux, uy, ln = (np.ascontiguousarray(c) for c in segs.T)
+    return vp._propagated_sigma(v[0], v[1], mx, my, ux, uy, ln, inl, p)
+
+
+def test_the_pieces_of_one_image_line_are_one_measurement_for_sigma():
+    """The same edge found twice (both direction partitions find it) or broken into pieces along its line
+    carries one line's direction error, not several: sigma (uncalibrated, where a line's direction is
+    uncertain by an angle) does not shrink when each line is counted twice; distinct lines do shrink it."""
+    v = (100.0, 50.0)
+    specs = [(30, 60, 20), (150, 60, 20), (-20, 70, 15), (-160, 70, 15), (45, 90, 12)]
+    segs = _segments_through(v, specs)
+    p = vp.DEFAULT_PARAMS  # an uncalibrated camera
+    once = _sigma_of(segs, p, v)[2]
+    twice = _sigma_of(np.vstack([segs, segs + [0.3, 0.2, 0, 0, 0]]), p, v)[2]  # each edge found again
+    assert twice == pytest.approx(once, rel=0.05)
+    more = _segments_through(v, specs + [(60, 50, 20), (120, 50, 20), (-40, 60, 15), (-140, 60, 15), (135, 90, 12)])
+    assert _sigma_of(more, p, v)[2] < 0.85 * once  # lines of other directions are new measurements
+
+
+def test_a_known_horizon_is_a_measurement_of_the_vp():
+    """With the camera's pitch known, the horizon is fused with the lines: two lines that meet 3 px below
+    it give a VP pulled towards it (the least-squares point of lines and horizon, which sigma describes) and
+    a smaller sigma_y than the lines alone."""
+    cam = cm.CameraModel()
+    p = vp.params_for_camera_model(cam)
+    w, h = cam.width, cam.height
+    hx, hy, hb, hvar = vp._known_horizon(vp._known_vertical(p), w, h, p)
+    y_h = hb / hy  # the horizon row (no roll)
+    v = (96.0, y_h + 3.0)
+    segs = _segments_through(v, [(35, 50, 25), (145, 50, 25)])
+    x0, y0, sx0, sy0 = _sigma_of(segs, p, v)  # no horizon: p has the pitch but _sigma_of passes none
+    assert (x0, y0) == pytest.approx(v)
+    mx, my, ux, uy, ln = (np.ascontiguousarray(c) for c in segs.T)
+    inl = np.ones(2, bool)
+    x1, y1, sx1, sy1 = vp._propagated_sigma(v[0], v[1], mx, my, ux, uy, ln, inl, p, (hx, hy, hb, hvar))
+    assert y_h < y1 < v[1] and sy1 < sy0
+    assert abs(x1 - v[0]) < 3.0
