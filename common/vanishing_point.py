@@ -791,73 +791,21 @@ def _propagated_sigma(v0, v1, mx, my, ux, uy, ln, inl, p: VPParams, horizon=None
     returned is the least-squares point of the lines and the horizon under these variances (the estimate
     whose error sigma describes), one step from (v0, v1), where the lines are linear; without it (v0, v1)
     stands."""
-    k = np.nonzero(inl)[0]
-    nx, ny, lk = -uy[k], ux[k], np.maximum(ln[k], 1.0)
-    ddx, ddy = v0 - mx[k], v1 - my[k]
-    d2 = ddx * ddx + ddy * ddy
-    info = 1.0 / (p.seg_sigma_px**2 * (1.0 / lk + 12.0 * d2 / lk**3))  # each support's edge noise
-    res = nx * ddx + ny * ddy
     # One image line is often several supports: pieces broken by a door or a light, and the same edge found
     # in both direction partitions. Their edge noise is independent, but what makes a line miss the VP (its
     # scene line not quite along the corridor, a lens's bending) is the line's, shared by its pieces: so the
     # pieces of one line (the same direction from the VP, within same_line_px at the farther one) are one
-    # measurement, their edge information summed (once for pixels found twice), one residual, one direction
-    # uncertainty.
-    ang = np.arctan2(-ddy, -ddx)
-    order = np.argsort(ang, kind="stable")
-    d = np.sqrt(d2)
-    gap = np.diff(ang[order]) * np.maximum(d[order[1:]], d[order[:-1]])
-    label = np.empty(len(k), np.intp)
-    label[order] = np.concatenate(([0], np.cumsum(gap > p.same_line_px)))
-    ng = int(label.max()) + 1 if len(k) else 0
-    sign = np.where(nx * nx[order[0]] + ny * ny[order[0]] >= 0, 1.0, -1.0) if len(k) else nx
-    g_info = np.bincount(label, info, ng)
-    # ... but the same pixels found twice are one measurement: a group's information is scaled by the share
-    # of its pieces' length that is distinct (the union of their extents along the line over their sum)
-    counts = np.bincount(label, minlength=ng)
-    for g in np.nonzero(counts > 1)[0]:
-        q = np.nonzero(label == g)[0]
-        lo, hi = d[q] - lk[q] / 2, d[q] + lk[q] / 2
-        o = np.argsort(lo)
-        union, end = 0.0, -math.inf
-        for a, b in zip(lo[o], hi[o], strict=True):
-            union += max(0.0, b - max(a, end))
-            end = max(end, b)
-        g_info[g] *= union / float(lk[q].sum())
-    g_nx = np.bincount(label, info * nx * sign, ng)
-    g_ny = np.bincount(label, info * ny * sign, ng)
-    norm = np.hypot(g_nx, g_ny)
-    g_nx, g_ny = g_nx / norm, g_ny / norm
-    g_res = np.bincount(label, info * res * sign, ng) / g_info
-    var = 1.0 / g_info
-    if p.pitch_deg is None:  # an uncalibrated camera: each line's direction uncertain by an angle
-        g_d2 = np.full(ng, np.inf)
-        np.minimum.at(g_d2, label, d2)
-        var = var + g_d2 * math.tan(math.radians(p.sigma_uncalibrated_deg)) ** 2
-    wt = 1.0 / var
-    a00, a01, a11 = float(wt @ (g_nx * g_nx)), float(wt @ (g_nx * g_ny)), float(wt @ (g_ny * g_ny))
-    # normal equations for a step dv from (v0, v1): each line's residual there is g_res + n . dv
-    b0, b1 = -float(wt @ (g_nx * g_res)), -float(wt @ (g_ny * g_res))
-    if horizon is not None:
-        hx, hy, hb, hvar = horizon
-        h_res = hx * v0 + hy * v1 - hb
-        a00, a01, a11 = a00 + hx * hx / hvar, a01 + hx * hy / hvar, a11 + hy * hy / hvar
-        b0, b1 = b0 - hx * h_res / hvar, b1 - hy * h_res / hvar
-    det = a00 * a11 - a01 * a01
-    if not det > 0:
+    # measurement, their edge information summed (once for pixels found twice: scaled by the distinct share
+    # of their length), one residual, one direction uncertainty (at the piece nearest the VP).
+    uncal = math.tan(math.radians(p.sigma_uncalibrated_deg)) ** 2 if p.pitch_deg is None else 0.0
+    hx, hy, hb, hvar = horizon if horizon is not None else (0.0, 1.0, 0.0, 1.0)
+    x, y, var_x, var_y, ok = vp_kernels.propagated_vp(
+        v0, v1, mx, my, ux, uy, ln, inl, p.seg_sigma_px, p.same_line_px, uncal, horizon is not None, hx, hy, hb, hvar
+    )
+    if not ok:
         return v0, v1, math.inf, math.inf
-    d0, d1 = (a11 * b0 - a01 * b1) / det, (a00 * b1 - a01 * b0) / det
-    if horizon is None:  # the lines alone: the refinement's point stands (its weights did better on photographs)
-        d0 = d1 = 0.0
-    g_res = g_res + g_nx * d0 + g_ny * d1
-    dof = ng - 2
-    chi2 = float(wt @ (g_res * g_res))
-    if horizon is not None:
-        dof += 1
-        chi2 += (h_res + hx * d0 + hy * d1) ** 2 / hvar
-    scale = max(1.0, chi2 / dof) if dof > 0 else 1.0
     f2 = p.sigma_floor_consensus**2
-    return v0 + d0, v1 + d1, math.sqrt(scale * a11 / det + f2), math.sqrt(scale * a00 / det + f2)
+    return x, y, math.sqrt(var_x + f2), math.sqrt(var_y + f2)
 
 
 def _known_vertical(p: VPParams) -> np.ndarray:

@@ -712,6 +712,122 @@ def refine_vp(v0, v1, mx, my, ux, uy, ln, sin_tols):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def propagated_vp(v0, v1, mx, my, ux, uy, ln, inl, seg_sigma, same_line_px, uncal_tan2, has_horizon, hx, hy, hb, hvar):
+    """The loops of vanishing_point._propagated_sigma (its doc): the supports where ``inl`` grouped into image
+    lines (sorted by direction from (v0, v1); a new line where the gap across, at the farther support, exceeds
+    ``same_line_px``), each line's edge information (its pieces' summed, scaled by the distinct share of their
+    length), normal, residual and variance (plus ``uncal_tan2 d_min^2``, a direction uncertainty), then the
+    least-squares step with the horizon ``hx x + hy y = hb`` (variance ``hvar``) if ``has_horizon``. Returns
+    (x, y, var_x, var_y, ok) before the floor, var already scaled by chi^2 per degree of freedom (when above 1)."""
+    m = len(mx)
+    k = np.empty(m, np.int64)
+    n = 0
+    for i in range(m):
+        if inl[i]:
+            k[n] = i
+            n += 1
+    if n == 0:
+        return v0, v1, math.inf, math.inf, False
+    ang = np.empty(n)
+    d = np.empty(n)
+    for q in range(n):
+        i = k[q]
+        ddx, ddy = v0 - mx[i], v1 - my[i]
+        ang[q] = math.atan2(-ddy, -ddx)
+        d[q] = math.sqrt(ddx * ddx + ddy * ddy)
+    order = np.argsort(ang, kind="mergesort")
+    i0 = k[order[0]]
+    rx, ry = -uy[i0], ux[i0]  # the reference orientation of the normals
+    a00 = a01 = a11 = b0 = b1 = chi_a = 0.0
+    # per line: accumulate, then close it
+    ng = 0
+    gi = gnx = gny = gres = 0.0
+    glen = 0.0
+    gd2 = math.inf
+    starts = np.empty(n)
+    ends = np.empty(n)
+    npieces = 0
+    # line sums kept to re-evaluate the residuals after the step: normal, residual, weight
+    lnx = np.empty(n)
+    lny = np.empty(n)
+    lres = np.empty(n)
+    lwt = np.empty(n)
+    for qq in range(n + 1):
+        new_line = qq == n
+        if not new_line and qq > 0:
+            a, b = order[qq - 1], order[qq]
+            new_line = (ang[b] - ang[a]) * max(d[a], d[b]) > same_line_px
+        if new_line and npieces > 0:
+            # the distinct share of the pieces' extents along the line
+            o = np.argsort(starts[:npieces])
+            union = 0.0
+            end = -math.inf
+            for t in range(npieces):
+                lo_, hi_ = starts[o[t]], ends[o[t]]
+                union += max(0.0, hi_ - max(lo_, end))
+                end = max(end, hi_)
+            info = gi * union / glen
+            norm = math.sqrt(gnx * gnx + gny * gny)
+            nx_, ny_ = gnx / norm, gny / norm
+            res_ = gres / gi
+            var = 1.0 / info + uncal_tan2 * gd2
+            wt = 1.0 / var
+            a00 += wt * nx_ * nx_
+            a01 += wt * nx_ * ny_
+            a11 += wt * ny_ * ny_
+            b0 -= wt * nx_ * res_
+            b1 -= wt * ny_ * res_
+            lnx[ng], lny[ng], lres[ng], lwt[ng] = nx_, ny_, res_, wt
+            ng += 1
+            gi = gnx = gny = gres = glen = 0.0
+            gd2 = math.inf
+            npieces = 0
+        if qq == n:
+            break
+        q = order[qq]
+        i = k[q]
+        nx_, ny_ = -uy[i], ux[i]
+        sg = 1.0 if nx_ * rx + ny_ * ry >= 0 else -1.0
+        lk = max(ln[i], 1.0)
+        d2 = d[q] * d[q]
+        info = 1.0 / (seg_sigma * seg_sigma * (1.0 / lk + 12.0 * d2 / (lk * lk * lk)))
+        res = nx_ * (v0 - mx[i]) + ny_ * (v1 - my[i])
+        gi += info
+        gnx += info * nx_ * sg
+        gny += info * ny_ * sg
+        gres += info * res * sg
+        glen += lk
+        gd2 = min(gd2, d2)
+        starts[npieces] = d[q] - lk / 2
+        ends[npieces] = d[q] + lk / 2
+        npieces += 1
+    h_res = 0.0
+    if has_horizon:
+        h_res = hx * v0 + hy * v1 - hb
+        a00 += hx * hx / hvar
+        a01 += hx * hy / hvar
+        a11 += hy * hy / hvar
+        b0 -= hx * h_res / hvar
+        b1 -= hy * h_res / hvar
+    det = a00 * a11 - a01 * a01
+    if not det > 0:
+        return v0, v1, math.inf, math.inf, False
+    d0, d1 = 0.0, 0.0
+    if has_horizon:  # without it the refinement's point stands (vanishing_point._propagated_sigma)
+        d0, d1 = (a11 * b0 - a01 * b1) / det, (a00 * b1 - a01 * b0) / det
+    for g in range(ng):
+        r_ = lres[g] + lnx[g] * d0 + lny[g] * d1
+        chi_a += lwt[g] * r_ * r_
+    dof = ng - 2
+    if has_horizon:
+        dof += 1
+        r_ = h_res + hx * d0 + hy * d1
+        chi_a += r_ * r_ / hvar
+    scale = max(1.0, chi_a / dof) if dof > 0 else 1.0
+    return v0 + d0, v1 + d1, scale * a11 / det, scale * a00 / det, True
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def guideline_angles(v0, v1, mx, my, st, use, share):
     """The guidelines through the VP below it, left and right, among the segments where ``use``: the
     outermost direction (1-degree bins from the VP, 3-degree window, weighted by strength) with at least
@@ -987,6 +1103,11 @@ def compile_all() -> None:
     pair_support(f8, f8, f8 / 9, f8 / 9, f8, 1.0, 2.0, vert, 8, 8, 8.0, 0.0003, 0.3)
     refine_vp(1.0, 2.0, f8, f8[::-1].copy(), f8 / 9, f8 / 9, f8, np.array([0.03, 0.03, 0.02]))
     guideline_angles(1.0, 2.0, f8, f8, f8, np.ones(8, np.bool_), 0.2)
+    for has_horizon in (True, False):
+        propagated_vp(
+            1.0, 2.0, f8, f8[::-1].copy(), f8 / 9, f8 / 9, f8, np.ones(8, np.bool_), 0.5, 3.0, 0.0, has_horizon,
+            0.0, 1.0, 2.0, 8.0,
+        )  # fmt: skip
     horizon_vote(f8, f8, f8 / 9, f8 / 9, f8, vert, 8, 8, 8.0, 1.0, 0.5)
     for has_pixels in (True, False):
         floor_edges(
