@@ -48,8 +48,9 @@ Uncertainty (``sigma``: the 1-sigma error of ``x_v``, pixels), paper mode
     ``dv/d beta_i = A^-1 e_i s_i`` with ``s_i = u_i . (v - c_i)``, the distance along line ``i`` from its
     centre to the VP. So ``Cov(v) = sum_i g_i g_i^T sigma_e,i^2 (1/n_i + s_i^2 / S_tt,i)``, ``g_i = A^-1 e_i``:
     the lateral uncertainty of each line where it reaches the VP, magnified by ``1/sin`` of the angle
-    between the lines. ``sigma = sqrt(Cov_xx)``. Consensus mode uses the weighted least-squares covariance
-    ``s^2 (A^T W A)^-1`` of its refinement, ``s^2`` from the weighted residuals.
+    between the lines. ``sigma = sqrt(Cov_xx)``. Consensus mode propagates each supporting line's fit the same
+    way (``_propagated_sigma``): the pieces of one image line are one measurement, a known horizon is one more,
+    and the covariance is scaled by the lines' disagreement (docs/vanishing-point.md, "Uncertainty").
 
 The consensus mode's per-pixel and per-segment loops are compiled (common/vp_kernels.py); this module is
 their order and the decisions between them.
