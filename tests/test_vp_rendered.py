@@ -121,3 +121,43 @@ def test_a_robot_camera_s_vp_must_lie_on_its_horizon():
     assert r.valid and abs(r.y_v - (cam.principal_point[1] - cam.s_u * math.tan(cam.pitch))) < 2.0
     wrong = vp.estimate(img, "consensus", replace(known, pitch_deg=25.0))  # a horizon 34 px higher
     assert not wrong.valid and wrong.reason in ("off_horizon", "too_few_points", "implausible")
+
+
+def skirting_world(skirting, floor_level, width=192, height=144, seed=1):
+    """The realistic world with every wall given one skirting board ``(height m, grey)`` and every corridor
+    one floor grey (a copy of the floor; the renderer unchanged): its polished floor mirrors the boards."""
+    features, settings = world_level("realistic", seed)
+    fl = default_floor(seed=seed, features=features)
+    corridors = [
+        replace(c, skirting=(skirting, skirting), look=replace(c.look, floor_level=floor_level)) for c in fl.corridors
+    ]
+    fl = replace(fl, corridors=corridors, walls=[])
+    cam = cm.CameraModel().with_size(width, height)
+    return fl, cam, Renderer(fl, cam, settings)
+
+
+def crossing_errors(fl, cam, ren, name, s, lateral):
+    """Each guideline's principal-row crossing minus the true floor edge's (pixels, relative to x_v)."""
+    x, y, heading = fl.pose_at(name, s, lateral, 0.0)
+    r = vp.estimate(ren.render(x, y, heading, 0), "consensus", vp.params_for_camera_model(cam))
+    t = vp_truth.true_vp(cam, fl, x, y, heading)
+    truth = true_crossings(cam, fl.corridor(name), lateral) - (t.x - cam.principal_point[0])
+    assert r.valid and r.has_delta_x, r.reason
+    return np.array(r.crossings) - truth
+
+
+@pytest.mark.xfail(strict=True, reason="open (issue 13): a light board on a polished floor, docs/vanishing-point.md")
+def test_a_light_skirting_s_reflection_in_a_polished_floor_is_not_the_floor_edge():
+    """A light board (0.18 m, grey 0.92) over a floor of 0.36 that mirrors it: at 192x144 the right guideline
+    is 13 px inside the floor edge today (the floor edge, smeared by the reflection of the board next to
+    it, makes no inlier support; a tile seam is taken)."""
+    fl, cam, ren = skirting_world((0.18, 0.92), 0.36)
+    assert np.abs(crossing_errors(fl, cam, ren, "A", 5.0, -0.1)).max() < 2.0
+
+
+@pytest.mark.xfail(strict=True, reason="open (issue 13): a dark board on a polished floor, docs/vanishing-point.md")
+def test_a_faint_dark_skirting_s_floor_edge_is_found_below_its_top():
+    """A dark board (0.22 m, grey 0.28) on a floor of 0.36: both guidelines are the boards' tops, 8-9 px out,
+    today (the floor next to the wall mirrors the board, so the floor edge has almost no step)."""
+    fl, cam, ren = skirting_world((0.22, 0.28), 0.36)
+    assert np.abs(crossing_errors(fl, cam, ren, "A", 5.0, -0.1)).max() < 2.0
