@@ -708,11 +708,8 @@ def vp_from_segments(segs: np.ndarray, w: int, h: int, p: VPParams = DEFAULT_PAR
     r.x_v, r.y_v = v0, v1
     # spread: the sine of the angle between two equal bundles of the support's directions; a VP seen
     # through near-parallel lines only is ill-posed
-    r.left, r.right = _floor_edges(v0, v1, mx, my, st, inl, p, pixels)
-    if r.left is None or r.right is None:  # a guideline short of support: look wider, all segments
-        wide = _pointing_at(v0, v1, mx, my, ux, uy, 3 * p.angle_tol_deg)
-        left, right = _floor_edges(v0, v1, mx, my, st, wide, p, pixels)
-        r.left, r.right = r.left or left, r.right or right
+    wide = _pointing_at(v0, v1, mx, my, ux, uy, 3 * p.angle_tol_deg)
+    r.left, r.right = _floor_edges(v0, v1, mx, my, st, wide, p, pixels)
     if r.support < p.min_segments and (r.left is None or r.right is None):
         return r  # too_few_points: a few lines on one side meet anywhere on the horizon
     r = _check(r, w, h, p, spread)

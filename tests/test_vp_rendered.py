@@ -148,11 +148,13 @@ def crossing_errors(fl, cam, ren, name, s, lateral):
 
 @pytest.mark.xfail(strict=True, reason="open (issue 13): a light board on a polished floor, docs/vanishing-point.md")
 def test_a_light_skirting_s_reflection_in_a_polished_floor_is_not_the_floor_edge():
-    """A light board (0.18 m, grey 0.92) over a floor of 0.36 that mirrors it: at 192x144 the right guideline
-    is 13 px inside the floor edge today (the floor edge, smeared by the reflection of the board next to
-    it, makes no inlier support; a tile seam is taken)."""
+    """A light board (0.18 m, grey 0.92) over a floor of 0.36 that mirrors it, six poses along corridor A at
+    192x144: every guideline within 2 px of its floor edge. Today 3 of 12 are 4-9 px inside it (the floor edge,
+    smeared by the board's reflection next to it, makes short bent supports; before the floor-edge search
+    took every line within 4.5 degrees of the VP, 13-29 px inside on some: a tile seam)."""
     fl, cam, ren = skirting_world((0.18, 0.92), 0.36)
-    assert np.abs(crossing_errors(fl, cam, ren, "A", 5.0, -0.1)).max() < 2.0
+    errors = [crossing_errors(fl, cam, ren, "A", s, lat) for s in (5.0, 6.5, 8.0) for lat in (-0.1, 0.1)]
+    assert np.abs(errors).max() < 2.0, np.round(errors, 1)
 
 
 @pytest.mark.xfail(strict=True, reason="open (issue 13): a dark board on a polished floor, docs/vanishing-point.md")
