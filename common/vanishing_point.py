@@ -48,8 +48,9 @@ Uncertainty (``sigma``: the 1-sigma error of ``x_v``, pixels), paper mode
     ``dv/d beta_i = A^-1 e_i s_i`` with ``s_i = u_i . (v - c_i)``, the distance along line ``i`` from its
     centre to the VP. So ``Cov(v) = sum_i g_i g_i^T sigma_e,i^2 (1/n_i + s_i^2 / S_tt,i)``, ``g_i = A^-1 e_i``:
     the lateral uncertainty of each line where it reaches the VP, magnified by ``1/sin`` of the angle
-    between the lines. ``sigma = sqrt(Cov_xx)``. Consensus mode uses the weighted least-squares covariance
-    ``s^2 (A^T W A)^-1`` of its refinement, ``s^2`` from the weighted residuals.
+    between the lines. ``sigma = sqrt(Cov_xx)``. Consensus mode propagates each supporting line's fit the same
+    way (``_propagated_sigma``): the pieces of one image line are one measurement, a known horizon is one more,
+    and the covariance is scaled by the lines' disagreement (docs/vanishing-point.md, "Uncertainty").
 
 The consensus mode's per-pixel and per-segment loops are compiled (common/vp_kernels.py); this module is
 their order and the decisions between them.
@@ -143,6 +144,9 @@ class VPParams:
     # pitch is not known (docs/vanishing-point.md: how it was chosen, leave-one-out).
     sigma_uncalibrated_deg: float = 0.75
     seg_sigma_px: float = 0.5  # edge localisation noise of a segment's pixels (working pixels), for sigma
+    # supports this close (working px, across, at the farther one) in direction from the VP are pieces of one
+    # image line for sigma: half the widest edge band a support may have (seg_max_width)
+    same_line_px: float = 3.0
     # The camera's mounting, when known (a robot's camera; None for a photograph): the horizon row and the
     # verticals' VP follow from the pitch, so the forward VP must lie on that horizon (within
     # horizon_known_tol_deg: what the pitch calibration and the robot's rocking leave) and lines that point
@@ -151,6 +155,8 @@ class VPParams:
     pitch_deg: float | None = None
     cam_height: float | None = None
     horizon_known_tol_deg: float = 2.0
+    # ... and as a measurement of the VP (one sigma; half that gate, as the Manhattan check takes its prior)
+    horizon_sigma_deg: float = 1.0
     vertical_known_tol_deg: float = 2.0
     skirting_max_m: float = 0.3  # the highest a skirting board or a wall's lowest stripe is (floor-edge rule)
     # floor edges that put the walls closer together than this are no corridor's (a door's edge and a wall's,
@@ -621,7 +627,7 @@ def vp_from_segments(segs: np.ndarray, w: int, h: int, p: VPParams = DEFAULT_PAR
         sel = sel[:, ~_pointing_at_vertical(sel, vert, w, h, p.focal_share * w, q.vertical_known)]
     mx, my, ux, uy, ln, _, st = sel
     m = sel.shape[1]
-    if m < p.min_segments:
+    if m < (2 if known else p.min_segments):  # a known horizon: two lines can fix the VP (below)
         return _invalid("too_few_points", support=m)
     vx, vy, score, crossing = vp_kernels.scored_hypotheses(
         mx,
@@ -696,18 +702,18 @@ def vp_from_segments(segs: np.ndarray, w: int, h: int, p: VPParams = DEFAULT_PAR
     # a known horizon is one more constraint: two lines that meet on it, one on each side, are a corridor's VP
     if r.support < (2 if known else p.min_segments) or not has_cov:
         return r
-    r.sigma, r.sigma_y = _propagated_sigma(v0, v1, mx, my, ux, uy, ln, inl, p)
+    horizon = _known_horizon(vert, w, h, p) if known else None
+    lines_vp = (v0, v1)  # the lines' own VP, for the horizon test below
+    v0, v1, r.sigma, r.sigma_y = _propagated_sigma(v0, v1, mx, my, ux, uy, ln, inl, p, horizon)
+    r.x_v, r.y_v = v0, v1
     # spread: the sine of the angle between two equal bundles of the support's directions; a VP seen
     # through near-parallel lines only is ill-posed
-    r.left, r.right = _floor_edges(v0, v1, mx, my, st, inl, p, pixels)
-    if r.left is None or r.right is None:  # a guideline short of support: look wider, all segments
-        wide = _pointing_at(v0, v1, mx, my, ux, uy, 3 * p.angle_tol_deg)
-        left, right = _floor_edges(v0, v1, mx, my, st, wide, p, pixels)
-        r.left, r.right = r.left or left, r.right or right
+    wide = _pointing_at(v0, v1, mx, my, ux, uy, 3 * p.angle_tol_deg)
+    r.left, r.right = _floor_edges(v0, v1, mx, my, st, wide, p, pixels)
     if r.support < p.min_segments and (r.left is None or r.right is None):
         return r  # too_few_points: a few lines on one side meet anywhere on the horizon
     r = _check(r, w, h, p, spread)
-    if r.valid and known and _horizon_sine(v0, v1, vert, w, h, p.focal_share * w) > q.horizon_known:
+    if r.valid and known and _horizon_sine(*lines_vp, vert, w, h, p.focal_share * w) > q.horizon_known:
         r.valid, r.reason = False, "off_horizon"  # the refinement left the horizon: lines of something else
     return r
 
@@ -761,31 +767,43 @@ def _sines(p: VPParams) -> _Sines:
     return _SINES[id(p)][1]
 
 
-def _propagated_sigma(v0, v1, mx, my, ux, uy, ln, inl, p: VPParams) -> tuple[float, float]:
-    """(sigma_x, sigma_y) of the VP (v0, v1) from its supporting segments (``inl``), each a line fit to
+def _known_horizon(vert: np.ndarray, w: int, h: int, p: VPParams) -> tuple[float, float, float, float]:
+    """The horizon of a camera of known pitch as a measurement of the VP: ``(nx, ny, b, var)``, the line
+    ``nx x + ny y = b`` (working pixels, principal point at the centre, as the horizon test) and its variance
+    across: ``horizon_sigma_deg`` at the focal length."""
+    f = p.focal_share * w
+    norm = math.hypot(vert[0], vert[1])
+    nx, ny = vert[0] / norm, vert[1] / norm
+    b = nx * w / 2.0 + ny * h / 2.0 - f * vert[2] / norm
+    return nx, ny, b, (f * math.tan(math.radians(p.horizon_sigma_deg))) ** 2
+
+
+def _propagated_sigma(v0, v1, mx, my, ux, uy, ln, inl, p: VPParams, horizon=None) -> tuple[float, float, float, float]:
+    """The VP and its (sigma_x, sigma_y) from its supporting segments (``inl``) near (v0, v1), each a line fit to
     about ``length`` edge localisations of noise ``seg_sigma_px``: its lateral uncertainty where it reaches
     the VP, at distance ``d`` from its centre, is ``s_e^2 (1/L + 12 d^2 / L^3)`` (a line fit's offset and
     slope). The VP's covariance is the inverse of the summed information ``n n^T / s_i^2`` of the lines,
     scaled up by their disagreement (chi^2 per degree of freedom, when above 1: clutter among the support,
-    a line that is not quite the corridor's), plus a floor in quadrature."""
-    k = np.nonzero(inl)[0]
-    nx, ny, lk = -uy[k], ux[k], np.maximum(ln[k], 1.0)
-    ddx, ddy = v0 - mx[k], v1 - my[k]
-    d2 = ddx * ddx + ddy * ddy
-    var = p.seg_sigma_px**2 * (1.0 / lk + 12.0 * d2 / lk**3)
-    if p.pitch_deg is None:  # an uncalibrated camera: each line's direction uncertain by an angle
-        var = var + d2 * math.tan(math.radians(p.sigma_uncalibrated_deg)) ** 2
-    wt = 1.0 / var
-    a00, a01, a11 = float(wt @ (nx * nx)), float(wt @ (nx * ny)), float(wt @ (ny * ny))
-    det = a00 * a11 - a01 * a01
-    if not det > 0:
-        return math.inf, math.inf
-    res = nx * ddx + ny * ddy
-    dof = len(k) - 2
-    chi2 = float(wt @ (res * res))
-    scale = max(1.0, chi2 / dof) if dof > 0 else 1.0
+    a line that is not quite the corridor's), plus a floor in quadrature. With a known ``horizon``
+    (``_known_horizon``) the VP is also a point of that line, a measurement of its own variance: the VP
+    returned is the least-squares point of the lines and the horizon under these variances (the estimate
+    whose error sigma describes), one step from (v0, v1), where the lines are linear; without it (v0, v1)
+    stands."""
+    # One image line is often several supports: pieces broken by a door or a light, and the same edge found
+    # in both direction partitions. Their edge noise is independent, but what makes a line miss the VP (its
+    # scene line not quite along the corridor, a lens's bending) is the line's, shared by its pieces: so the
+    # pieces of one line (the same direction from the VP, within same_line_px at the farther one) are one
+    # measurement, their edge information summed (once for pixels found twice: scaled by the distinct share
+    # of their length), one residual, one direction uncertainty (at the piece nearest the VP).
+    uncal = math.tan(math.radians(p.sigma_uncalibrated_deg)) ** 2 if p.pitch_deg is None else 0.0
+    hx, hy, hb, hvar = horizon if horizon is not None else (0.0, 1.0, 0.0, 1.0)
+    x, y, var_x, var_y, ok = vp_kernels.propagated_vp(
+        v0, v1, mx, my, ux, uy, ln, inl, p.seg_sigma_px, p.same_line_px, uncal, horizon is not None, hx, hy, hb, hvar
+    )
+    if not ok:
+        return v0, v1, math.inf, math.inf
     f2 = p.sigma_floor_consensus**2
-    return math.sqrt(scale * a11 / det + f2), math.sqrt(scale * a00 / det + f2)
+    return x, y, math.sqrt(var_x + f2), math.sqrt(var_y + f2)
 
 
 def _known_vertical(p: VPParams) -> np.ndarray:
