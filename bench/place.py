@@ -149,6 +149,7 @@ ABLATIONS = {
     "motion prior off": (dict(motion=False), None),
     "blank rule off": (dict(blank_rule=False), None),
     "adaptive window off (fixed 24 ahead)": (dict(window_growth=0.0), None),
+    "alias rule off (look-alikes count as evidence)": (dict(alias_rule=False), None),
 }
 
 

@@ -332,6 +332,8 @@ def ssd(query: np.ndarray, refs: np.ndarray, ref_sq: np.ndarray) -> np.ndarray:
     return np.maximum(d, 0.0, out=d)
 
 
+ALIAS_MAX_REFS = 4096  # maps up to this size get their look-alikes (``Database.aliases``) computed at load
+ALIAS_NEAR = 2  # the believed place whose look-alikes are set aside: its reference and two either side
 BLANK_STD = 8.0  # grey levels: an image with less contrast than this shows nothing to recognise
 
 
@@ -383,6 +385,7 @@ class Database:
     background: np.ndarray = field(init=False)
     blank: np.ndarray | None = None  # per row: a featureless reference (a black frame), no evidence of place
     successors: list | None = None  # per link: the links that start where it ends (None: topology unknown)
+    _aliases: list | None = field(default=None, init=False, repr=False)
     _bg_desc: np.ndarray = field(init=False, repr=False)
     _bg_sq: np.ndarray = field(init=False, repr=False)
 
@@ -447,6 +450,29 @@ class Database:
         rows = [np.arange(self.starts[j], min(self.starts[j] + k, self.starts[j + 1])) for j in self.successors[link]]
         return np.concatenate(rows).astype(np.int64) if rows else np.zeros(0, np.int64)
 
+    def aliases(self, row: int, z_max: float) -> np.ndarray:
+        """The rows of other links that look like ``row`` (issue 14): the distance between the two, standardised
+        against either one's distances to the background sample, is at most ``z_max`` (a distinctive match,
+        as a query's would be). The end walls of an office are the typical case: a query that fits another
+        link's look-alike better than its own is no evidence of being there. Computed once (with the first
+        ``z_max`` asked), on maps of at most ``ALIAS_MAX_REFS`` references (larger maps: none)."""
+        if len(self.desc) > ALIAS_MAX_REFS:
+            return np.zeros(0, np.int64)
+        if self._aliases is None:
+            out = []
+            bg = self._bg_desc
+            for a in range(0, len(self.desc), 512):
+                x = self.desc[a : a + 512]
+                dbg = self.sq[a : a + 512, None] + self._bg_sq[None, :] - 2.0 * (x @ bg.T)
+                mu, sd = dbg.mean(1, keepdims=True), dbg.std(1, keepdims=True) + 1e-9
+                z = (self.sq[a : a + 512, None] + self.sq[None, :] - 2.0 * (x @ self.desc.T) - mu) / sd
+                z[self.link_of[a : a + 512, None] == self.link_of[None, :]] = np.inf
+                out.append(z <= z_max)
+            alike = np.concatenate(out)
+            alike |= alike.T  # either one fits the other distinctively
+            self._aliases = [np.flatnonzero(r) for r in alike]
+        return self._aliases[row]
+
     def profile(self, query: np.ndarray, link: int, max_n: int = 512) -> np.ndarray:
         """The distance of the query to every reference of ``link`` (with the shift search), in order;
         at most ``max_n`` of them, evenly spaced along the link when it has more (the paper's Fig. 8)."""
@@ -503,6 +529,7 @@ class TrackerParams:
     sequence: bool = True  # the belief carries over frames (off: each frame alone within the window)
     motion: bool = True  # the motion prior advances the belief (off: diffusion only, no expected advance)
     blank_rule: bool = True  # featureless references are no evidence (off: matched like any other)
+    alias_rule: bool = True  # the believed place's look-alikes elsewhere are no evidence against it
 
 
 @dataclass
@@ -733,6 +760,12 @@ class PlaceTracker:
             far = np.ones(len(db), bool)
             far[lo:hi] = False
             near = db.next_rows(int(db.link_of[lo]), self.p.window)  # where the robot can drive next
+            if self.p.alias_rule:
+                # The believed place's look-alikes on other links are no evidence against it (issue 14).
+                around = range(max(lo, lo + best - ALIAS_NEAR), min(hi, lo + best + ALIAS_NEAR + 1))
+                alike = np.concatenate([db.aliases(r, self.p.lost_z) for r in around])
+                far[alike] = False
+                near = np.setdiff1d(near, alike)
             excess = -np.inf
             if len(near):
                 far[near] = False

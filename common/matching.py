@@ -174,7 +174,13 @@ class PlaceMatcher:
     ``odometry(distance)`` may be called from a bus thread (it only stores a float); ``step`` runs in
     the process's loop and feeds the tracker the distance travelled since the previous frame."""
 
-    def __init__(self, folder: Path, rep_name: str = DEFAULT_REPRESENTATION, params: TrackerParams | None = None):
+    def __init__(
+        self,
+        folder: Path,
+        rep_name: str = DEFAULT_REPRESENTATION,
+        params: TrackerParams | None = None,
+        tour_start: bool = True,
+    ):
         self.folder = Path(folder)
         self.topo = load_map(self.folder)
         self.lib = refset.load(self.folder)
@@ -190,6 +196,13 @@ class PlaceMatcher:
         for _, db, _ in layers:  # the map's topology: where the robot can drive next from each link's end
             db.successors = successor_links(self.topo, db.names)
         self.experiences = ExperienceTracker(layers, params)
+        # A mission starts at its route's first node: track from the tour's first reference (``tour_start``),
+        # as a robot that knows where it was put. A wrong start (a matcher restarted mid-tour) is found by
+        # the lost test like any other wrong track; without it the first frames are a global search, where
+        # a start with a heading error of 10-15 deg (beyond the shift search) fits a look-alike elsewhere.
+        first = self.topo.tour_links()[0].refs if len(self.topo.tour) >= 2 else None
+        if tour_start and first in layers[0][1].names:
+            self.experiences.start_at(int(layers[0][1].starts[layers[0][1].names.index(first)]))
         self.layers = self.experiences.layers
         self.db, self.tracker = self.layers[0][1], self.layers[0][2]
         self.profile = True  # fill Estimate.profile (the distances along the link, for the paper's Fig. 8)

@@ -196,3 +196,29 @@ def test_odometry_carries_the_belief_over_featureless_frames(route):
 def test_per_frame_confidence():
     assert ap.per_frame_confidence(-3.0, -3.0) == 0.0
     assert 0.9 < ap.per_frame_confidence(-5.0, -1.0) <= 1.0
+
+
+def test_a_look_alike_on_another_link_is_no_evidence_of_being_there(route):
+    """Issue 14: the end walls of an office look alike. Link B ends in copies of A's last views taken under
+    the repeat run's lighting; at A's end the repeat run sees those very images, so B's end fits better than
+    A's own references. A tracker at A's end stays there (the alias rule); without the rule it is lost."""
+    rng = np.random.default_rng(5)
+    enc = ap.Encoder(ap.representation(ap.DEFAULT_REPRESENTATION))
+    light = dict(gain=0.4, offset=90, ramp=0.5)  # the repeat run's lighting, far from the teach run's
+    b_end = np.stack([_query(v, rng, **light) for v in route[280:300]])
+    links = [("A", route[0:300], None), ("B", np.concatenate([route[300:500], b_end]), None)]
+    db = ap.Database.build(enc, links)
+    assert len(db.aliases(290, -2.0)) > 0 and all(db.link_of[db.aliases(290, -2.0)] == 1)
+    for rule in (True, False):
+        # a lost test on a hair trigger (no margin, a low threshold): only the alias rule can hold the track
+        tr = ap.PlaceTracker(db, ap.TrackerParams(advance=1.0, alias_rule=rule, lost_margin=0.0, lost_cusum=2.0))
+        tr.start_at(250)
+        states = []
+        for i in range(251, 300):
+            q = b_end[i - 280] if i >= 280 else _query(route[i], rng, **light)  # at A's end: B's very views
+            e = tr.update(enc.encode_query(q))
+            states.append(e.state)
+        if rule:
+            assert "lost" not in states and e.link == "A" and abs(e.index - 299) <= 1, (states, e.link, e.index)
+        else:
+            assert "lost" in states, states

@@ -81,3 +81,6 @@ def test_the_tracker_knows_where_the_robot_can_drive_next():
     first_b = int(m.db.starts[names.index("B")])
     assert list(m.db.next_rows(names.index("A"), 3)) == [first_b, first_b + 1, first_b + 2]
     assert len(m.db.next_rows(names.index("D"), 3)) == 0
+    # a mission starts at its route's first node: the matcher tracks from the tour's first reference
+    assert not m.tracker.lost and m.tracker.lo == int(m.db.starts[names.index("A")])
+    assert PlaceMatcher(default_map(), tour_start=False).tracker.lost
