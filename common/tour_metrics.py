@@ -67,6 +67,8 @@ def place_correct_ratio(places, poses, topo: TopoMap, floor: Floor, positions: d
             continue
         c = floor.corridor(p.corridor)
         s, _ = c.to_local(p.x, p.y)
+        if turning(p, c):
+            continue  # turning in place at a node: between links
         s -= c.length - link.length_m
         if s < 0.0 or s > link.length_m:
             continue  # in a corner square: between links
@@ -79,3 +81,16 @@ def place_correct_ratio(places, poses, topo: TopoMap, floor: Floor, positions: d
         k_true = int(np.argmin(np.abs(np.asarray(pos) - s)))
         good += abs(k_true - e.ref_index) <= 1
     return round(good / total, 4) if total else None
+
+
+TURNING_DEG = 20.0  # beyond any start heading of the tours (15 deg) and the servo's weave: turning
+
+
+def turning(pose, corridor) -> bool:
+    """Is the robot turning at a node: in a corner square of ``corridor`` and off its axis (either way)?"""
+    s, _ = corridor.to_local(pose.x, pose.y)
+    half = corridor.width / 2.0
+    if half <= s <= corridor.length - half:
+        return False
+    off = abs((pose.theta - corridor.heading + np.pi) % (2 * np.pi) - np.pi)
+    return min(off, np.pi - off) > np.radians(TURNING_DEG)

@@ -84,3 +84,28 @@ def test_the_tracker_knows_where_the_robot_can_drive_next():
     # a mission starts at its route's first node: the matcher tracks from the tour's first reference
     assert not m.tracker.lost and m.tracker.lo == int(m.db.starts[names.index("A")])
     assert PlaceMatcher(default_map(), tour_start=False).tracker.lost
+
+
+def test_the_place_figure_leaves_out_frames_turning_at_a_node():
+    """A frame taken while turning in place at corner1 (heading 40 deg off corridor A) is on no link; the
+    same place heading down A counts against A's last reference."""
+    import math
+
+    from vnav.common.map_source import folder_positions
+    from vnav.common.matching import default_map
+    from vnav.common.messages import PlaceEstimate, TruePose
+    from vnav.common.topomap import load_map
+    from vnav.common.tour_metrics import place_correct_ratio
+    from vnav.common.world import default_floor
+
+    floor, topo = default_floor(), load_map(default_map())
+    pos = folder_positions(default_map(), topo)
+    x, y = floor.corridor("A").to_world(15.9, 0.0)
+    n = len(pos["A"])
+    wrong = PlaceEstimate(image_seq=1, link="B", ref_index=0, ref_count=len(pos["B"]), state="tracking")
+    right = PlaceEstimate(image_seq=1, link="A", ref_index=n - 1, ref_count=n, state="tracking")
+    turning = [TruePose(x=x, y=y, theta=math.radians(-40), corridor="A", frame_seq=1)]
+    straight = [TruePose(x=x, y=y, theta=0.0, corridor="A", frame_seq=1)]
+    assert place_correct_ratio([wrong], turning, topo, floor, pos) is None
+    assert place_correct_ratio([wrong], straight, topo, floor, pos) == 0.0
+    assert place_correct_ratio([right], straight, topo, floor, pos) == 1.0
