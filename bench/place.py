@@ -150,6 +150,8 @@ ABLATIONS = {
     "blank rule off": (dict(blank_rule=False), None),
     "adaptive window off (fixed 24 ahead)": (dict(window_growth=0.0), None),
     "alias rule off (look-alikes count as evidence)": (dict(alias_rule=False), None),
+    "evidence per distance off (every frame in full)": (dict(evidence_per_ref=0.0), None),
+    "handover off (a next link's start via the global search)": (dict(handover=False), None),
 }
 
 
@@ -326,28 +328,36 @@ def experiences(topo) -> dict:
     out = {"repeat_matched": {n: round(v, 3) for n, v in matched.items()}, "references": {}}
     for label, lib in (("one experience (day)", one), ("two experiences (day + night)", two)):
         enc, layers = build_layers(lib, order=order)
-        tracker = ExperienceTracker(layers, ap.TrackerParams(advance=0.05))
+        # answers in the first experience's index space (the map's references, what the mission reads)
+        tracker = ExperienceTracker(layers, ap.TrackerParams(advance=0.05), {n: lib.sets[n].positions for n in order})
         tracker.start_at(0)
-        errs, within1, chose = [], [], {}
+        errs, own_errs, within1, exact, chose = [], [], [], [], {}
         for f in third:
             e = tracker.update(enc.encode_query(f.image), f.odom_m, bool(ap.blank_images(f.image[None])[0]))
             if not f.link:
                 continue
             x = tracker.chosen[3].get(e.link, tracker.chosen[0])
             chose[x] = chose.get(x, 0) + 1
-            pos = {refset.experience_name(r): r.positions for r in lib.experiences_of(e.link)}[x]
             if e.link != f.link:
                 errs.append(np.inf)
+                own_errs.append(np.inf)
                 within1.append(False)
+                exact.append(False)
                 continue
+            pos = lib.sets[e.link].positions  # the first (day) experience's, the same for both maps
+            true = int(np.argmin(np.abs(pos - f.s)))
             errs.append(abs(float(pos[e.index]) - f.s))
-            within1.append(abs(e.index - int(np.argmin(np.abs(pos - f.s)))) <= 1)
+            own_errs.append(abs(float(tracker.chosen[1].positions[e.row]) - f.s))
+            within1.append(abs(e.index - true) <= 1)
+            exact.append(e.index == true)
         errs = np.array(errs)
         out[label] = {
             "within_1_reference": round(float(np.mean(within1)), 4),
+            "nearest_reference": round(float(np.mean(exact)), 4),
             "within_0.5_m": round(float(np.mean(errs <= 0.5)), 4),
             "within_0.25_m": round(float(np.mean(errs <= 0.25)), 4),
             "median_error_m": round(float(np.median(errs)), 3),
+            "median_error_m_own_experience": round(float(np.median(own_errs)), 3),
             "frames_by_experience": chose,
         }
         out["references"][label] = sum(len(r) for n in lib.sets for r in lib.experiences_of(n))

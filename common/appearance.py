@@ -530,6 +530,13 @@ class TrackerParams:
     motion: bool = True  # the motion prior advances the belief (off: diffusion only, no expected advance)
     blank_rule: bool = True  # featureless references are no evidence (off: matched like any other)
     alias_rule: bool = True  # the believed place's look-alikes elsewhere are no evidence against it
+    handover: bool = True  # at a link's end, a distinctive next link's start is tracked on at once
+    # With odometry, a frame's likelihood counts for the references it advanced (``evidence_per_ref`` of
+    # travel is one full observation), at least ``evidence_min``: frames 3 cm apart see the same view, so
+    # their evidence is not independent, and counted in full a look-alike that fits a little better for a
+    # metre pinned the belief against odometry (issue 14). 0: every frame a full observation.
+    evidence_per_ref: float = 1.0
+    evidence_min: float = 0.1
 
 
 @dataclass
@@ -620,6 +627,15 @@ class PlaceTracker:
         self.lo = int(row)
         self.belief = np.ones(1)
 
+    def mean_position(self) -> float | None:
+        """The belief's mean position (metres along the link of its peak) while tracking, else None."""
+        if self.lost or not len(self.belief):
+            return None
+        rows = np.arange(self.lo, self.lo + len(self.belief))
+        link = self.db.link_of[self.lo + int(np.argmax(self.belief))]
+        w = self.belief * (self.db.link_of[rows] == link)
+        return float(np.sum(w * self.db.positions[rows]) / max(float(w.sum()), 1e-12))
+
     # -- motion -------------------------------------------------------------------------------
     def _shift(self, rows: np.ndarray, odom_m: float | None) -> np.ndarray:
         """Expected advance (references, fractional) of each row for this frame."""
@@ -692,13 +708,13 @@ class PlaceTracker:
             return self._global(query, odom_m)
         return self._track(query, odom_m)
 
-    def _likelihood(self, z: np.ndarray, rows: slice | None = None) -> np.ndarray:
+    def _likelihood(self, z: np.ndarray, rows: slice | None = None, weight: float = 1.0) -> np.ndarray:
         if self._blank_query:
             return np.ones(len(z))
         blank = self.db.blank if rows is None else self.db.blank[rows]
         if self.p.blank_rule and blank.any():
             z = np.where(blank, 0.0, z)  # a featureless reference: as likely as an unrelated one, no more
-        return np.exp(-(z - z.min()) / self.p.temperature)
+        return np.exp(-(z - z.min()) * weight / self.p.temperature)
 
     def _global(self, query: np.ndarray, odom_m: float | None) -> Estimate:
         db = self.db
@@ -729,6 +745,9 @@ class PlaceTracker:
         db = self.db
         peak = np.array([self.lo + int(np.argmax(self.belief))])
         advance = abs(float(self._shift(peak, odom_m)[0]))  # this frame's expected advance, references
+        weight = 1.0
+        if odom_m is not None and self.p.evidence_per_ref > 0:
+            weight = float(np.clip(advance / self.p.evidence_per_ref, self.p.evidence_min, 1.0))
         plo, pred = self._predict(self.lo, self.belief, odom_m)
         a, b = int(db.first[self.lo]), int(db.last[self.lo]) + 1
         # The window: the predicted belief's support, a margin ahead and a small one behind.
@@ -746,7 +765,7 @@ class PlaceTracker:
         check = self.frames % every == 0
         d_all, z_all = db.standardised(query) if check else db.standardised(query, slice(lo, hi))
         d, z = (d_all[lo:hi], z_all[lo:hi]) if check else (d_all, z_all)
-        post = prior * self._likelihood(z, slice(lo, hi))
+        post = prior * self._likelihood(z, slice(lo, hi), weight)
         post /= post.sum()
         best = int(np.argmax(post))
         mass = float(post[max(0, best - 1) : best + 2].sum())
@@ -779,6 +798,16 @@ class PlaceTracker:
                 excess = 0.0  # the believed place is featureless: no evidence against it either
             self.bad = max(0.0, self.bad + excess)
         state = "tracking"
+        if self.bad > self.p.lost_cusum and check and self.p.handover:
+            # The map's topology says where the robot drives from here: when what beat the window is the
+            # start of a next link (a distinctive match there), that is the handover at a node, not being
+            # lost: track on from there at once instead of searching everywhere (issue 14).
+            start = db.next_rows(int(db.link_of[lo]), 3)
+            if len(start):
+                k = int(start[int(np.argmin(z_all[start]))])
+                if z_all[k] <= self.p.lost_z and z_all[k] <= float(z_all.min()) + self.p.lost_margin:
+                    self.start_at(k)
+                    return self._estimate(k, d_all[k], z_all[k], 1.0, "relocalised", None, d_all)
         if self.bad > self.p.lost_cusum:
             # Lost: search everywhere, but keep what the window believed as half the prior, so that a
             # stretch of poor evidence at the right place is re-acquired at once.

@@ -141,15 +141,26 @@ def build_layers(
 class ExperienceTracker:
     """One causal tracker per experience (layer), the best answering: the experience whose matches have
     been best lately (lowest z, smoothed over ~5 frames: lighting does not change from one frame to the
-    next, so neither should the choice), a tracking one before a lost one."""
+    next, so neither should the choice), a tracking one before a lost one.
+
+    ``primary`` (link -> positions of its first experience, the map's references): answers of another
+    experience are given in the first experience's index space (the reference nearest in position), so that
+    ``index`` and ``count`` mean the same references whichever experience matched: the mission and the
+    tour's figures read them against the map's positions (issue 14)."""
 
     SMOOTH = 0.3  # weight of the newest frame's z in the running mean
     LOST_Z = 5.0  # a lost layer's z in that mean: worse than any match
 
-    def __init__(self, layers: list[tuple[str, Database, dict[str, str]]], params: TrackerParams | None = None):
+    def __init__(
+        self,
+        layers: list[tuple[str, Database, dict[str, str]]],
+        params: TrackerParams | None = None,
+        primary: dict[str, np.ndarray] | None = None,
+    ):
         self.layers = [(x, db, PlaceTracker(db, params), used) for x, db, used in layers]
         self.zbar = np.zeros(len(self.layers))
         self.chosen = self.layers[0]
+        self.primary = {n: np.asarray(p, float) for n, p in (primary or {}).items()}
 
     def start_at(self, row: int = 0) -> None:
         for _, _, tr, _ in self.layers:
@@ -165,7 +176,25 @@ class ExperienceTracker:
         i = int(np.argmin(self.zbar + 1e6 * (lost & ~lost.all())))
         self.chosen, est = self.layers[i], ests[i]
         est.experience = self.chosen[3].get(est.link, self.chosen[0])
+        if self.primary and self.chosen[3].get(est.link, self.chosen[0]) != self.layers[0][3].get(est.link):
+            db = self.chosen[1]
+            # where the chosen experience's belief puts the robot (its mean, finer than its references)
+            at = self.chosen[2].mean_position() if est.state != "lost" else None
+            at = float(db.positions[est.row]) if at is None else at
+            est.index, est.count = self.in_primary(est.link, at, est.index, est.count)
+            top = []
+            for name, k, d in est.top_k:
+                li = db.names.index(name)
+                top.append((name, self.in_primary(name, float(db.positions[db.starts[li] + k]), k, 0)[0], d))
+            est.top_k = top
         return est
+
+    def in_primary(self, link: str, position: float, index: int, count: int) -> tuple[int, int]:
+        """(index, count) of the first experience's reference nearest ``position`` along ``link``."""
+        p = self.primary.get(link)
+        if p is None or not len(p):
+            return index, count
+        return int(np.argmin(np.abs(p - position))), len(p)
 
 
 class PlaceMatcher:
@@ -195,7 +224,8 @@ class PlaceMatcher:
             layers = [(refset.experience_name(next(iter(self.lib.sets.values()))), db, {})]
         for _, db, _ in layers:  # the map's topology: where the robot can drive next from each link's end
             db.successors = successor_links(self.topo, db.names)
-        self.experiences = ExperienceTracker(layers, params)
+        primary = {n: self.lib.sets[n].positions for n in order} if self.lib.extra else None
+        self.experiences = ExperienceTracker(layers, params, primary)
         # A mission starts at its route's first node: track from the tour's first reference (``tour_start``),
         # as a robot that knows where it was put. A wrong start (a matcher restarted mid-tour) is found by
         # the lost test like any other wrong track; without it the first frames are a global search, where
@@ -224,7 +254,10 @@ class PlaceMatcher:
 
     def step(self, image: np.ndarray) -> Estimate:
         dist = self.distance
-        moved = None if dist is None or self._last_distance is None else max(0.0, dist - self._last_distance)
+        if dist is None:
+            moved = None
+        else:  # the first odometry reading is where the robot stood: nothing moved yet
+            moved = max(0.0, dist - (dist if self._last_distance is None else self._last_distance))
         self._last_distance = dist
         query = self.encoder.encode_query(image)
         blank = bool(blank_images(image[None])[0])
@@ -381,7 +414,7 @@ def run_matches(lib: refset.RefLibrary, links, rep_name: str = DEFAULT_REPRESENT
         if lk.name not in names:
             out[lk.name] = 0.0
             continue
-        tracker = ExperienceTracker(layers, TrackerParams(advance=0.0))
+        tracker = ExperienceTracker(layers, TrackerParams(advance=0.0), {n: lib.sets[n].positions for n in names})
         tracker.start_at(int(layers[0][1].starts[names.index(lk.name)]))
         queries = enc.encode_queries(lk.images)
         steps = np.diff(np.asarray(lk.positions, float), prepend=float(lk.positions[0]))
