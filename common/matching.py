@@ -237,6 +237,7 @@ class PlaceMatcher:
         self.db, self.tracker = self.layers[0][1], self.layers[0][2]
         self.profile = True  # fill Estimate.profile (the distances along the link, for the paper's Fig. 8)
         self.distance: float | None = None  # the newest odometry path length (None: no odometry)
+        self.expects_odometry = False  # the process subscribes base/odom: until it comes, nothing moved
         self._last_distance: float | None = None
 
     def describe(self) -> str:
@@ -254,7 +255,9 @@ class PlaceMatcher:
 
     def step(self, image: np.ndarray) -> Estimate:
         dist = self.distance
-        if dist is None:
+        if dist is None and self.expects_odometry:
+            moved = 0.0  # the base has not said it moved yet: a robot at rest at its start
+        elif dist is None:
             moved = None
         else:  # the first odometry reading is where the robot stood: nothing moved yet
             moved = max(0.0, dist - (dist if self._last_distance is None else self._last_distance))

@@ -42,6 +42,7 @@ def run(args) -> int:
             node.queryable(node.keys.map_item(item), lambda _p, r=reply: r)
         thumbs = node.latest(topics.CAMERA_THUMB)
         if not args.no_odom:
+            matcher.expects_odometry = True  # until base/odom comes, the robot is at rest (issue 14)
             node.subscribe(topics.ODOM, lambda odom: matcher.odometry(odom.distance))
         pub = node.publisher(topics.PLACE)
         node.log.info("%s", matcher.describe())  # a partial map is said here, once
