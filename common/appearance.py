@@ -333,6 +333,7 @@ def ssd(query: np.ndarray, refs: np.ndarray, ref_sq: np.ndarray) -> np.ndarray:
 
 
 ALIAS_MAX_REFS = 4096  # maps up to this size get their look-alikes (``Database.aliases``) computed at load
+ALIAS_STEPS = 2  # look-alikes of look-alikes too: end walls are alike in chains (D's end ~ C's ~ B's)
 ALIAS_NEAR = 2  # the believed place whose look-alikes are set aside: its reference and two either side
 BLANK_STD = 8.0  # grey levels: an image with less contrast than this shows nothing to recognise
 
@@ -783,6 +784,9 @@ class PlaceTracker:
                 # The believed place's look-alikes on other links are no evidence against it (issue 14).
                 around = range(max(lo, lo + best - ALIAS_NEAR), min(hi, lo + best + ALIAS_NEAR + 1))
                 alike = np.concatenate([db.aliases(r, self.p.lost_z) for r in around])
+                if ALIAS_STEPS > 1 and len(alike):  # and what looks like those (look-alike end walls, transitively)
+                    alike = np.concatenate([alike, *[db.aliases(int(r), self.p.lost_z) for r in np.unique(alike)]])
+                    alike = alike[db.link_of[alike] != db.link_of[lo]]
                 far[alike] = False
                 near = np.setdiff1d(near, alike)
             excess = -np.inf
