@@ -332,6 +332,9 @@ def ssd(query: np.ndarray, refs: np.ndarray, ref_sq: np.ndarray) -> np.ndarray:
     return np.maximum(d, 0.0, out=d)
 
 
+ALIAS_MAX_REFS = 4096  # maps up to this size get their look-alikes (``Database.aliases``) computed at load
+ALIAS_STEPS = 2  # look-alikes of look-alikes too: end walls are alike in chains (D's end ~ C's ~ B's)
+ALIAS_NEAR = 2  # the believed place whose look-alikes are set aside: its reference and two either side
 BLANK_STD = 8.0  # grey levels: an image with less contrast than this shows nothing to recognise
 
 
@@ -383,6 +386,7 @@ class Database:
     background: np.ndarray = field(init=False)
     blank: np.ndarray | None = None  # per row: a featureless reference (a black frame), no evidence of place
     successors: list | None = None  # per link: the links that start where it ends (None: topology unknown)
+    _aliases: list | None = field(default=None, init=False, repr=False)
     _bg_desc: np.ndarray = field(init=False, repr=False)
     _bg_sq: np.ndarray = field(init=False, repr=False)
 
@@ -447,6 +451,29 @@ class Database:
         rows = [np.arange(self.starts[j], min(self.starts[j] + k, self.starts[j + 1])) for j in self.successors[link]]
         return np.concatenate(rows).astype(np.int64) if rows else np.zeros(0, np.int64)
 
+    def aliases(self, row: int, z_max: float) -> np.ndarray:
+        """The rows of other links that look like ``row`` (issue 14): the distance between the two, standardised
+        against either one's distances to the background sample, is at most ``z_max`` (a distinctive match,
+        as a query's would be). The end walls of an office are the typical case: a query that fits another
+        link's look-alike better than its own is no evidence of being there. Computed once (with the first
+        ``z_max`` asked), on maps of at most ``ALIAS_MAX_REFS`` references (larger maps: none)."""
+        if len(self.desc) > ALIAS_MAX_REFS:
+            return np.zeros(0, np.int64)
+        if self._aliases is None:
+            out = []
+            bg = self._bg_desc
+            for a in range(0, len(self.desc), 512):
+                x = self.desc[a : a + 512]
+                dbg = self.sq[a : a + 512, None] + self._bg_sq[None, :] - 2.0 * (x @ bg.T)
+                mu, sd = dbg.mean(1, keepdims=True), dbg.std(1, keepdims=True) + 1e-9
+                z = (self.sq[a : a + 512, None] + self.sq[None, :] - 2.0 * (x @ self.desc.T) - mu) / sd
+                z[self.link_of[a : a + 512, None] == self.link_of[None, :]] = np.inf
+                out.append(z <= z_max)
+            alike = np.concatenate(out)
+            alike |= alike.T  # either one fits the other distinctively
+            self._aliases = [np.flatnonzero(r) for r in alike]
+        return self._aliases[row]
+
     def profile(self, query: np.ndarray, link: int, max_n: int = 512) -> np.ndarray:
         """The distance of the query to every reference of ``link`` (with the shift search), in order;
         at most ``max_n`` of them, evenly spaced along the link when it has more (the paper's Fig. 8)."""
@@ -503,6 +530,14 @@ class TrackerParams:
     sequence: bool = True  # the belief carries over frames (off: each frame alone within the window)
     motion: bool = True  # the motion prior advances the belief (off: diffusion only, no expected advance)
     blank_rule: bool = True  # featureless references are no evidence (off: matched like any other)
+    alias_rule: bool = True  # the believed place's look-alikes elsewhere are no evidence against it
+    handover: bool = True  # at a link's end, a distinctive next link's start is tracked on at once
+    # With odometry, a frame's likelihood counts for the references it advanced (``evidence_per_ref`` of
+    # travel is one full observation), at least ``evidence_min``: frames 3 cm apart see the same view, so
+    # their evidence is not independent, and counted in full a look-alike that fits a little better for a
+    # metre pinned the belief against odometry (issue 14). 0: every frame a full observation.
+    evidence_per_ref: float = 1.0
+    evidence_min: float = 0.1
 
 
 @dataclass
@@ -593,6 +628,15 @@ class PlaceTracker:
         self.lo = int(row)
         self.belief = np.ones(1)
 
+    def mean_position(self) -> float | None:
+        """The belief's mean position (metres along the link of its peak) while tracking, else None."""
+        if self.lost or not len(self.belief):
+            return None
+        rows = np.arange(self.lo, self.lo + len(self.belief))
+        link = self.db.link_of[self.lo + int(np.argmax(self.belief))]
+        w = self.belief * (self.db.link_of[rows] == link)
+        return float(np.sum(w * self.db.positions[rows]) / max(float(w.sum()), 1e-12))
+
     # -- motion -------------------------------------------------------------------------------
     def _shift(self, rows: np.ndarray, odom_m: float | None) -> np.ndarray:
         """Expected advance (references, fractional) of each row for this frame."""
@@ -665,13 +709,13 @@ class PlaceTracker:
             return self._global(query, odom_m)
         return self._track(query, odom_m)
 
-    def _likelihood(self, z: np.ndarray, rows: slice | None = None) -> np.ndarray:
+    def _likelihood(self, z: np.ndarray, rows: slice | None = None, weight: float = 1.0) -> np.ndarray:
         if self._blank_query:
             return np.ones(len(z))
         blank = self.db.blank if rows is None else self.db.blank[rows]
         if self.p.blank_rule and blank.any():
             z = np.where(blank, 0.0, z)  # a featureless reference: as likely as an unrelated one, no more
-        return np.exp(-(z - z.min()) / self.p.temperature)
+        return np.exp(-(z - z.min()) * weight / self.p.temperature)
 
     def _global(self, query: np.ndarray, odom_m: float | None) -> Estimate:
         db = self.db
@@ -702,6 +746,9 @@ class PlaceTracker:
         db = self.db
         peak = np.array([self.lo + int(np.argmax(self.belief))])
         advance = abs(float(self._shift(peak, odom_m)[0]))  # this frame's expected advance, references
+        weight = 1.0
+        if odom_m is not None and self.p.evidence_per_ref > 0:
+            weight = float(np.clip(advance / self.p.evidence_per_ref, self.p.evidence_min, 1.0))
         plo, pred = self._predict(self.lo, self.belief, odom_m)
         a, b = int(db.first[self.lo]), int(db.last[self.lo]) + 1
         # The window: the predicted belief's support, a margin ahead and a small one behind.
@@ -719,7 +766,7 @@ class PlaceTracker:
         check = self.frames % every == 0
         d_all, z_all = db.standardised(query) if check else db.standardised(query, slice(lo, hi))
         d, z = (d_all[lo:hi], z_all[lo:hi]) if check else (d_all, z_all)
-        post = prior * self._likelihood(z, slice(lo, hi))
+        post = prior * self._likelihood(z, slice(lo, hi), weight)
         post /= post.sum()
         best = int(np.argmax(post))
         mass = float(post[max(0, best - 1) : best + 2].sum())
@@ -733,6 +780,15 @@ class PlaceTracker:
             far = np.ones(len(db), bool)
             far[lo:hi] = False
             near = db.next_rows(int(db.link_of[lo]), self.p.window)  # where the robot can drive next
+            if self.p.alias_rule:
+                # The believed place's look-alikes on other links are no evidence against it (issue 14).
+                around = range(max(lo, lo + best - ALIAS_NEAR), min(hi, lo + best + ALIAS_NEAR + 1))
+                alike = np.concatenate([db.aliases(r, self.p.lost_z) for r in around])
+                if ALIAS_STEPS > 1 and len(alike):  # and what looks like those (look-alike end walls, transitively)
+                    alike = np.concatenate([alike, *[db.aliases(int(r), self.p.lost_z) for r in np.unique(alike)]])
+                    alike = alike[db.link_of[alike] != db.link_of[lo]]
+                far[alike] = False
+                near = np.setdiff1d(near, alike)
             excess = -np.inf
             if len(near):
                 far[near] = False
@@ -746,6 +802,16 @@ class PlaceTracker:
                 excess = 0.0  # the believed place is featureless: no evidence against it either
             self.bad = max(0.0, self.bad + excess)
         state = "tracking"
+        if self.bad > self.p.lost_cusum and check and self.p.handover:
+            # The map's topology says where the robot drives from here: when what beat the window is the
+            # start of a next link (a distinctive match there), that is the handover at a node, not being
+            # lost: track on from there at once instead of searching everywhere (issue 14).
+            start = db.next_rows(int(db.link_of[lo]), 3)
+            if len(start):
+                k = int(start[int(np.argmin(z_all[start]))])
+                if z_all[k] <= self.p.lost_z and z_all[k] <= float(z_all.min()) + self.p.lost_margin:
+                    self.start_at(k)
+                    return self._estimate(k, d_all[k], z_all[k], 1.0, "relocalised", None, d_all)
         if self.bad > self.p.lost_cusum:
             # Lost: search everywhere, but keep what the window believed as half the prior, so that a
             # stretch of poor evidence at the right place is re-acquired at once.
