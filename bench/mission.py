@@ -136,6 +136,10 @@ def teach_map(out: Path, seed: int, level: str) -> Path:
         max_spacing_m=DEFAULT_MAX_SPACING,
     )
     refset.save(d, lib)
+    from vnav.common.teach_run import node_views_from_links
+    from vnav.common.topomap import save_node_views
+
+    save_node_views(d, node_views_from_links(topo, links))  # issue 14: the nodes' own views
     return d
 
 

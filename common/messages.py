@@ -510,6 +510,20 @@ class PlaceEstimate(Message):
     profile: list = spec(List(Float(0.0, 1e12), 0, PROFILE_MAX), factory=list)
 
 
+# Issue 14: what a node's stored views say of one image (common/node_views.py): for each (node, side, link),
+# its nearest view: (node, "before" | "after", link, the view's offset from the node in metres, SSD, z).
+NODE_VIEW_SCORE = Tuple((Str(64), Str(8, ("before", "after")), Str(64), Float(0.0, 1e6), Float(0.0, 1e12), Float()))
+
+
+@dataclass
+class NodeView(Message):
+    """The matcher's comparison of one image with every node's stored views, nearest first (issue 14)."""
+
+    TYPE: ClassVar[str] = "NodeView"
+    image_seq: int = spec(SEQ, 0)
+    scores: list = spec(List(NODE_VIEW_SCORE, 0, 512), factory=list)
+
+
 BEHAVIORS = ("follow_corridor", "turn", "enter_door", "stop")
 
 
@@ -555,6 +569,9 @@ MISSION_STATES = (
 )
 
 
+CONFIRM_HOW = ("node-view", "after-view", "reference", "end-view", "odometry")  # MissionState.confirmed_how
+
+
 @dataclass
 class MissionState(Message):
     TYPE: ClassVar[str] = "MissionState"
@@ -573,6 +590,11 @@ class MissionState(Message):
     event: str = spec(TEXT, "")
     # Issue 14: how each node reached so far was confirmed, in order: "image" or "odometry".
     confirmed_by: list = spec(List(Str(16, ("image", "odometry")), 0, 1024), factory=list)
+    # ... and by what, in the same order: "node-view" (the node's stored view before its turn),
+    # "after-view" (its view after the turn, which told look-alike end walls apart, or upgraded odometry),
+    # "reference" (the link's last references: a map without node views), "end-view" (a corridor's end
+    # seen while stopped there), "odometry".
+    confirmed_how: list = spec(List(Str(16, CONFIRM_HOW), 0, 1024), factory=list)
 
 
 MISSION_ACTIONS = ("tour", "goto", "cancel", "status", "resume")

@@ -45,6 +45,7 @@ import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from vnav.common import node_views as nv
 from vnav.common.errors import VnavError
 from vnav.common.messages import (
     BaseStatus,
@@ -52,6 +53,7 @@ from vnav.common.messages import (
     DecodeError,
     MissionCommand,
     MissionState,
+    NodeView,
     Odometry,
     PlaceEstimate,
     Reply,
@@ -222,6 +224,10 @@ class _Track:
     ahead_link: str = ""  # a link further on the route that estimates keep naming
     ahead_hits: int = 0
     after_turn_hits: int = 0  # confident matches of this link's first references (the view after the node)
+    node_view_hits: int = 0  # images in a row that are the end node's stored before-view (issue 14)
+    after_view_hits: int = 0  # ... that are the start node's stored after-view of this link
+    other_after_hits: int = 0  # ... that are another node's after-view of this link
+    after_view_done: bool = False  # the start node's after-view has been decided (either way)
 
     def start(self, s: float, sigma: float) -> None:
         self.s, self.d, self.a, self.b = s, 0.0, s, 1.0
@@ -290,6 +296,9 @@ class Mission:
         self.confirmed_by = ""  # how the last node was confirmed: "image" or "odometry" (issue 14)
         self.place_confidence = 1.0  # the latest estimate's calibrated confidence (1 until one arrives)
         self.confirmations: list[tuple[str, str]] = []  # (node, how) for every node confirmed so far
+        self.confirmed_hows: list[str] = []  # ... and by what (messages.CONFIRM_HOW), in the same order
+        self.node_views_seen = False  # the matcher compares images with the nodes' stored views (issue 14)
+        self.look_alike: tuple[str, str] = ("", "")  # (node, the node whose before-view looked alike)
         self.base_hold = ""  # why the base holds the robot (base/status's hold, if one of HELD_BY_BASE)
         self.base_hold_detail = ""
         self.held_since = 0.0
@@ -371,6 +380,7 @@ class Mission:
         self.status = "running"
         self.visited = [] if self._mid_link else [links[0].src]
         self.confirmations = []
+        self.confirmed_hows = []
         self._event(
             f"mission {self.mission_id} started: {goal}, {len(links)} links, {self.topo.route_length(links):.1f} m"
         )
@@ -526,7 +536,9 @@ class Mission:
                     link,
                     "image",
                     f"reference {est.ref_index + 1}/{est.ref_count} of {link.name} matched "
-                    f"(confidence {est.confidence:.2f})",
+                    f"(confidence {est.confidence:.2f})"
+                    + ("" if self.node_views_seen else "; the map has no node views: the last-reference rule"),
+                    "reference",
                 )
         else:
             tr.end_hits = 0
@@ -540,6 +552,64 @@ class Mission:
                 self.status = "running"
                 self._set_phase(FOLLOW, t)
         self._check_end(t)
+
+    def on_node_view(self, msg: NodeView, t: float) -> None:
+        """The matcher's comparison of an image with the nodes' stored views (issue 14). Approaching a
+        node (within ``dead_reckon_m`` of the link's end by ``s``), the end node's before-view seen
+        ``confirm_count`` times in a row confirms it ("node-view"); just after the turn, the node's view
+        after it (of the link now followed) tells look-alike end walls apart and confirms by image a node
+        that was reached by odometry ("after-view"). The topology decides between look-alikes: only the
+        node the route expects is asked about, and a view that is clearly another node's is not it."""
+        if not self.node_views_seen:
+            self.node_views_seen = True
+            self._event("node views: the matcher compares each image with the nodes' stored views")
+        if self.status not in ACTIVE or self.phase not in (FOLLOW, HOLD):
+            return
+        cfg, tr, link = self.config, self.track, self.legs[self.leg].link
+        match = nv.match_from_message(msg)
+        self._after_view(link, match)
+        if tr.confirmed or link.name in self.unmapped or tr.s < self._end_position(link) - cfg.dead_reckon_m:
+            tr.node_view_hits = 0
+            return
+        dec = match.decide(link.dst, nv.BEFORE, link.name)
+        tr.node_view_hits = tr.node_view_hits + 1 if dec.ok else 0
+        if tr.node_view_hits < cfg.confirm_count:
+            return
+        tr.confirmed = True
+        self.look_alike = (link.dst, dec.look_alike)
+        self._confirm_by(link, "image", f"its stored view before the turn: {dec.why}", "node-view")
+        self._check_end(t)
+
+    def _after_view(self, link: Link, match: nv.NodeViewMatch) -> None:
+        """Just after a node (the first ``VIEW_SPAN_M`` of the link leaving it): is this its view after the
+        turn? Decided once per link: agreeing ``confirm_count`` times, or naming another node's as often."""
+        tr, node = self.track, link.src
+        if tr.after_view_done or not self.confirmations or self.confirmations[-1][0] != node:
+            return
+        if tr.s > nv.VIEW_SPAN_M + self.config.gate_m:
+            tr.after_view_done = True
+            return
+        dec = match.decide(node, nv.AFTER, link.name)
+        if dec.ok:
+            tr.after_view_hits, tr.other_after_hits = tr.after_view_hits + 1, 0
+        else:
+            tr.after_view_hits, tr.other_after_hits = 0, tr.other_after_hits + 1 if dec.other else 0
+        if tr.other_after_hits >= self.config.confirm_count:
+            tr.after_view_done = True
+            self._event(f"node {node}: the view after the turn does not agree ({dec.why})")
+            return
+        if tr.after_view_hits < self.config.confirm_count:
+            return
+        tr.after_view_done = True
+        alike = self.look_alike[1] if self.look_alike[0] == node else ""
+        before = self.confirmed_hows[-1]
+        if before in ("odometry", "end-view", "reference") or alike:
+            self.confirmations[-1] = (node, "image")
+            self.confirmed_hows[-1] = "after-view"
+            told = f", told apart from the look-alike {alike}" if alike else f" (it was reached by {before})"
+            self._event(f"node {node} confirmed by image: its stored view after the turn{told}: {dec.why}")
+        else:
+            self._event(f"node {node}: its stored view after the turn agrees: {dec.why}")
 
     def on_base(self, st: BaseStatus, t: float) -> None:
         """The base's status: when its safety stage holds the robot, the mission holds (state "held")."""
@@ -661,6 +731,7 @@ class Mission:
             nodes_visited=list(self.visited),
             event=event,
             confirmed_by=[how for _, how in self.confirmations[-1024:]],
+            confirmed_how=self.confirmed_hows[-1024:],
         )
 
     @property
@@ -905,15 +976,18 @@ class Mission:
         tr.after_turn_hits += 1
         if tr.after_turn_hits >= self.config.confirm_count:
             self.confirmations[-1] = (link.src, "image")
+            self.confirmed_hows[-1] = "reference"
             self._event(
                 f"node {link.src} confirmed by image: the view after it, reference {est.ref_index + 1}/"
                 f"{est.ref_count} of {link.name}, matched (confidence {est.confidence:.2f})"
             )
 
-    def _confirm_by(self, link: Link, how: str, why: str) -> None:
-        """Record how the node at the end of ``link`` was confirmed ("image" or "odometry") and say it."""
+    def _confirm_by(self, link: Link, how: str, why: str, detail: str = "") -> None:
+        """Record how the node at the end of ``link`` was confirmed ("image" or "odometry"; ``detail``, one of
+        messages.CONFIRM_HOW, by what) and say it."""
         self.confirmed_by = how
         self.confirmations.append((link.dst, how))
+        self.confirmed_hows.append(detail or ("odometry" if how == "odometry" else "reference"))
         self._event(f"node {link.dst} confirmed by {how}: {why}")
 
     def _arrive(self, t: float) -> None:
@@ -967,6 +1041,7 @@ class Mission:
                 "image",
                 f"stopped at the end of {link.name} by odometry, and the view is a corridor's end "
                 f"({est.state}: {est.link} reference {est.ref_index + 1}/{est.ref_count}; end walls look alike)",
+                "end-view",
             )
             self._arrive(t)
 
@@ -1238,6 +1313,9 @@ class Executive:
 
     def on_base(self, msg: BaseStatus) -> None:
         self._inbox.put((Mission.on_base, msg))
+
+    def on_node_view(self, msg: NodeView) -> None:
+        self._inbox.put((Mission.on_node_view, msg))
 
     def wait(self, timeout: float) -> None:
         """Until an input or a command arrives, or ``timeout`` seconds."""

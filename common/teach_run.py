@@ -290,3 +290,34 @@ def build_library(
         idx, how = select(lk, enc, method, **kw)
         sets.append(refset.RefSet(lk.name, lk.images[idx], lk.positions[idx], idx, lk.length_m, how))
     return refset.RefLibrary.of(sets, source)
+
+
+# ---------------------------------------------------------------------------------------------
+# Node views (issue 14)
+
+
+def node_views_from_links(topo: TopoMap, links: list[TeachLink]) -> list:
+    """Each node's own views (``common/node_views.py``) from a teach run: the last ``VIEW_SPAN_M`` of every
+    link arriving at it (the end wall: the view at the stop before the turn) and the first of every link
+    leaving it (the view just after the turn), a view every ``VIEW_STEP_M``. A link the run lacks gives none."""
+    from vnav.common import node_views as nv
+
+    by_refs = {lk.name: lk for lk in links}
+    out = []
+    for node in topo.nodes:
+        images, sides, names, offsets = [], [], [], []
+        for lk in topo.links.values():
+            run = by_refs.get(lk.refs)
+            if run is None:
+                continue
+            for side, here in ((nv.BEFORE, lk.dst == node), (nv.AFTER, lk.src == node)):
+                if not here:
+                    continue
+                idx, off = nv.pick_views(run.positions, side)
+                images.append(run.images[idx])
+                sides += [side] * len(idx)
+                names += [lk.name] * len(idx)
+                offsets.append(off)
+        if sides:
+            out.append(nv.NodeViews(node, np.concatenate(images), sides, names, np.concatenate(offsets)))
+    return out

@@ -17,6 +17,7 @@ from vnav.common.messages import (
     Image,
     Message,
     MissionState,
+    NodeView,
     Odometry,
     PlaceEstimate,
     ServoState,
@@ -64,6 +65,9 @@ BASE_SENSORS = Topic(
     "base/sensors", BaseSensors, "the base's bumpers, cliff sensors, wheel drops and range readings", rate_hz=5
 )
 PLACE = Topic("place", PlaceEstimate, "where the matcher puts the robot along its link", rate_hz=15)
+PLACE_NODE = Topic(
+    "place/node", NodeView, "each image against the nodes' stored views (maps with node views)", rate_hz=15
+)
 MISSION_STATE = Topic("mission/state", MissionState, "the mission's state and progress, and each event", rate_hz=5)
 BEHAVIOR = Topic(
     "mission/behavior", Behavior, "what the mission asks the servo (on change, and every 0.5 s)", rate_hz=2
@@ -90,6 +94,7 @@ TOPICS: tuple[Topic, ...] = (
     BASE_STATUS,
     BASE_SENSORS,
     PLACE,
+    PLACE_NODE,
     MISSION_STATE,
     BEHAVIOR,
     SIM_POSE,

@@ -21,6 +21,7 @@ JSON and returns a ``TopoMap`` or raises a one-line ``VnavError`` naming the fil
 from __future__ import annotations
 
 import heapq
+import json
 import math
 import re
 from collections.abc import Callable
@@ -570,3 +571,86 @@ def parse_map_bytes(data: bytes, source: str) -> TopoMap:
     """A map sent over the bus (flattened JSON bytes, as ``TopoMap.to_dict`` writes)."""
     doc = bounded_load.loads_json(data, source)
     return parse_map(doc, source)
+
+
+# ---------------------------------------------------------------------------------------------
+# Node views (issue 14): each node's own stored views (common/node_views.py), beside map.json in
+# FOLDER/nodes/: index.json (format NODE_VIEWS_FORMAT, version NODE_VIEWS_VERSION) and one .npz per node.
+# map.json is unchanged by them, so a reader that predates them reads the map as before; a map without
+# them still runs (the mission confirms nodes by the links' last references, and says so).
+
+NODE_VIEWS_DIR = "nodes"
+NODE_VIEWS_FORMAT = "vnav-node-views"
+NODE_VIEWS_VERSION = 1
+_SIDE_CODES = ("before", "after")
+
+
+def _node_file(node: str) -> str:
+    return node.replace(SEP, ".") + ".npz"  # names are letters, digits, '_' and '-': '.' is free
+
+
+def save_node_views(folder: str | Path, views, source: str = "") -> Path:
+    """Write ``views`` (a list of ``node_views.NodeViews``) into ``folder/nodes/``, replacing what was there."""
+    import numpy as np
+
+    d = Path(folder) / NODE_VIEWS_DIR
+    d.mkdir(parents=True, exist_ok=True)
+    for old in d.glob("*.npz"):
+        old.unlink()
+    entries = []
+    for v in views:
+        if not len(v):
+            continue
+        name = _node_file(v.node)
+        np.savez_compressed(
+            d / name,
+            images=np.asarray(v.images, np.uint8),
+            side=np.array([_SIDE_CODES.index(s) for s in v.sides], np.uint8),
+            link=np.array(v.links, dtype=str),
+            offset_m=np.asarray(v.offsets_m, np.float64),
+        )
+        entries.append({"node": v.node, "file": name, "views": len(v), "links": sorted(set(v.links))})
+    doc = {"format": NODE_VIEWS_FORMAT, "version": NODE_VIEWS_VERSION, "source": source, "nodes": entries}
+    (d / "index.json").write_text(json.dumps(doc, indent=1) + "\n")
+    return d
+
+
+def load_node_views(folder: str | Path, topo: TopoMap | None = None):
+    """The node views stored in ``folder/nodes/`` (a list of ``node_views.NodeViews``), or None when the map
+    has none. A newer format, a missing or unreadable file, or a node ``topo`` lacks: a one-line VnavError."""
+    import numpy as np
+
+    from vnav.common.node_views import NodeViews
+
+    d = Path(folder) / NODE_VIEWS_DIR
+    index = d / "index.json"
+    if not index.exists():
+        return None
+    doc = bounded_load.loads_json(bounded_load.read_text(index, "node views"), str(index))
+    if not isinstance(doc, dict) or doc.get("format") != NODE_VIEWS_FORMAT or not isinstance(doc.get("nodes"), list):
+        raise VnavError(f"{index}: not a node-view index (format {NODE_VIEWS_FORMAT!r} with a nodes list)")
+    version = doc.get("version")
+    if not isinstance(version, int) or version > NODE_VIEWS_VERSION or version < 1:
+        raise VnavError(
+            f"{index}: version {version!r} is not one this vnav reads (up to {NODE_VIEWS_VERSION}): update vnav, "
+            f"or remove {d} to confirm nodes by the links' last references"
+        )
+    out = []
+    for i, e in enumerate(doc["nodes"]):
+        if not isinstance(e, dict) or not isinstance(e.get("node"), str) or not isinstance(e.get("file"), str):
+            raise VnavError(f"{index}: nodes[{i}]: needs a node name and a file")
+        if topo is not None and e["node"] not in topo.nodes:
+            raise VnavError(f"{index}: nodes[{i}]: map {topo.name!r} has no node {e['node']!r}")
+        path = d / Path(e["file"]).name
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                images, side, link, off = z["images"], z["side"], z["link"], z["offset_m"]
+        except FileNotFoundError:
+            raise VnavError(f"{path}: missing (named by {index})") from None
+        except (ValueError, OSError, KeyError, EOFError) as err:
+            raise VnavError(f"{path}: not readable node views ({type(err).__name__}: {err})") from None
+        if images.dtype != np.uint8 or side.max(initial=0) >= len(_SIDE_CODES):
+            raise VnavError(f"{path}: images must be uint8 and sides 0 (before) or 1 (after)")
+        sides = [_SIDE_CODES[int(s)] for s in side]
+        out.append(NodeViews(e["node"], images, sides, [str(x) for x in link], off.astype(np.float64)))
+    return out

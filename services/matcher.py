@@ -2,12 +2,14 @@
 
 In: ``camera/thumb`` (Image; latest only, so it can run on a workstation over a wireless link) and
 ``base/odom`` (Odometry, optional: the distance travelled drives the tracker's motion prior). Out:
-``place`` (PlaceEstimate, one per thumbnail processed). Serves its map (``--map FOLDER``: ``map.json``
-and ``refs/``) on queryables: ``map/topology`` (the flattened map document, JSON), ``map/refs`` (the
-reference index, JSON), ``map/refs/<set>`` (JSON: name, count, positions in metres, length, selection,
-image size) and ``map/refs/<set>/images`` (the set's ``.npz`` bytes, ``common/refset.py``). The step is
-``common/matching.py``'s ``PlaceMatcher``; the matching itself is ``common/appearance.py``. A thumbnail it
-cannot use is an invalid message on ``camera/thumb``: counted in health, logged once.
+``place`` (PlaceEstimate, one per thumbnail processed) and, on a map with node views, ``place/node``
+(NodeView: the thumbnail against every node's stored views, ``common/node_views.py``). Serves its map
+(``--map FOLDER``: ``map.json`` and ``refs/``) on queryables: ``map/topology`` (the flattened map
+document, JSON), ``map/refs`` (the reference index, JSON), ``map/refs/<set>`` (JSON: name, count,
+positions in metres, length, selection, image size) and ``map/refs/<set>/images`` (the set's ``.npz``
+bytes, ``common/refset.py``). The step is ``common/matching.py``'s ``PlaceMatcher``; the matching itself
+is ``common/appearance.py``. A thumbnail it cannot use is an invalid message on ``camera/thumb``: counted
+in health, logged once.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from vnav.common import topics
 from vnav.common.appearance import DEFAULT_REPRESENTATION, REPRESENTATIONS, TrackerParams
 from vnav.common.bus import BusConfig, Node, add_bus_arguments
 from vnav.common.matching import PlaceMatcher, default_map, map_replies, place_message, single_thread_blas
+from vnav.common.node_views import node_view_matcher, node_view_message
 
 
 def add_arguments(p) -> None:
@@ -44,6 +47,9 @@ def run(args) -> int:
         if not args.no_odom:
             node.subscribe(topics.ODOM, lambda odom: matcher.odometry(odom.distance))
         pub = node.publisher(topics.PLACE)
+        views, views_note = node_view_matcher(Path(args.map) if args.map else default_map(), matcher.topo)
+        node.log.info("%s", views_note)  # issue 14: the nodes' own views, or why there are none
+        views_pub = node.publisher(topics.PLACE_NODE) if views else None
         node.log.info("%s", matcher.describe())  # a partial map is said here, once
         partial = f" [partial map, no references: {', '.join(matcher.unmapped[:8])}]" if matcher.unmapped else ""
         node.set_state("degraded", "no thumbnail yet" + partial)
@@ -55,11 +61,14 @@ def run(args) -> int:
             try:
                 with node.timed():
                     est = matcher.step(frame.array())
+                    seen = views.match(frame.array()) if views else None
             except Exception as e:  # a frame we cannot use must not end the process, nor log a line per frame
                 node.invalid(topics.CAMERA_THUMB, str(e))  # counted in health, logged once per key
                 node.state, node.detail = "degraded", f"unusable thumbnail {frame.seq}: {e}"
                 continue
             pub.put(place_message(est, frame.stamp_ns, frame.seq))
+            if seen is not None:
+                views_pub.put(node_view_message(seen, frame.seq))
             if est.state in ("lost", "unmapped"):
                 node.set_state("degraded", "lost: searching every link" + partial)
             else:

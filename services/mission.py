@@ -1,7 +1,7 @@
 """``vnav run mission``: the mission executive as a process (its client is ``vnav mission``, tools/mission_client.py).
 
 In: ``place`` (PlaceEstimate), ``base/odom`` (Odometry), ``control/state`` (ServoState), ``base/status``
-(BaseStatus: the base holding the robot), queries on
+(BaseStatus: the base holding the robot), ``place/node`` (NodeView: the nodes' stored views), queries on
 ``mission/goal`` (MissionCommand). Out: ``mission/behavior`` (Behavior: on every change and twice a
 second, so a restarted servo learns the current request), ``mission/state`` (MissionState: five times a
 second, and once for each event with the event's text). The logic is ``common/mission.py`` (``Mission``
@@ -189,6 +189,7 @@ def run(args) -> int:
         mission = Mission(topo, cfg, positions, first_behavior_id=first_id, unmapped=unmapped)
         ex = Executive(mission, state_path=args.state_file)
         node.subscribe(topics.PLACE, ex.on_place)
+        node.subscribe(topics.PLACE_NODE, ex.on_node_view)  # issue 14: the nodes' stored views
         node.subscribe(topics.ODOM, ex.on_odom)
         node.subscribe(topics.CONTROL_STATE, ex.on_servo)
         node.subscribe(topics.BASE_STATUS, ex.on_base)  # the base's safety stage holding the robot: "held"

@@ -3,7 +3,8 @@
 - ``build (--run RUN | --render)``: ``--run RUN`` reads a teach run (``vnav teach``); ``--render`` makes one
   by rendering the map's floor along each link's corridor centre line (simulator only). Each link's
   references are selected (``--select appearance|spacing``, ``common/reference_selection.py``) and
-  written to ``FOLDER/refs/`` (``common/refset.py``), replacing what was there.
+  written to ``FOLDER/refs/`` (``common/refset.py``), replacing what was there; each node's own views (the
+  last metre before it, the first metre after it: ``common/node_views.py``) to ``FOLDER/nodes/``.
 - ``update (--run RUN | --render) --experience NAME [--lighting TEXT] [--date DATE]``: the run is first
   matched against the map's references (every link of it must match on at least ``--min-matched`` of its
   frames: the same route, not another floor), then its references are selected as for ``build`` and added
@@ -31,9 +32,10 @@ from vnav.common.teach_run import (
     DEFAULT_THRESHOLD,
     build_library,
     load_run,
+    node_views_from_links,
     render_teach_run,
 )
-from vnav.common.topomap import load_map
+from vnav.common.topomap import load_map, save_node_views
 from vnav.common.world import floor_path
 from vnav.tools.cli import progress
 
@@ -150,7 +152,10 @@ def run(args) -> int:
         if args.lighting or args.date:
             lib = refset.RefLibrary.of(_stamp(lib, "", args.lighting, date), source)
         d = refset.save(Path(args.map), lib)
+        views = node_views_from_links(topo, links)  # issue 14: each node's own views, beside map.json
+        save_node_views(Path(args.map), views, source)
         out = {"refs": str(d), "sets": {n: len(s) for n, s in lib.sets.items()}}
+        out["node_views"] = {v.node: len(v) for v in views}
         print(json.dumps({**out, "representation": DEFAULT_REPRESENTATION}))
         return 0
     # update: a new experience, after checking that the run is this route
