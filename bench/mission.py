@@ -38,6 +38,7 @@ ROW = (
     "place_correct_ratio",
     "nodes_visited",
     "nodes_confirmed_by",  # issue 14: "image" or "odometry" per node
+    "nodes_confirmed_how",  # ... and by what: "node-view", "after-view", "reference", "end-view", "odometry"
     "error",
     "vp_valid_mid_ratio",
     "vp_mid_frames",
@@ -225,6 +226,8 @@ def run(args) -> int:
         # issue 14: the share of nodes confirmed by image, over all runs and in the worst run
         "nodes_by_image_ratio": _by_image(sum((r.get("nodes_confirmed_by") or [] for r in runs), [])),
         "nodes_by_image_ratio_min": min(_by_image(r.get("nodes_confirmed_by") or []) or 0.0 for r in runs),
+        # ... by the nodes' own stored views (before or after the turn; the rest by the last references)
+        "nodes_by_node_view_ratio": _by_node_view(sum((r.get("nodes_confirmed_how") or [] for r in runs), [])),
         "targets": {
             "completion": "every run",
             "rms_lateral_m": "mean <= 0.03, every run <= 0.05",
@@ -243,3 +246,8 @@ def run(args) -> int:
 def _by_image(how: list) -> float | None:
     """Issue 14: the share of "image" among the nodes' confirmations."""
     return round(how.count("image") / len(how), 4) if how else None
+
+
+def _by_node_view(how: list) -> float | None:
+    """Issue 14: the share of nodes confirmed by their stored views (before or after the turn)."""
+    return round(sum(h in ("node-view", "after-view") for h in how) / len(how), 4) if how else None

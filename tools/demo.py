@@ -332,6 +332,7 @@ class Demo:
             "success": success,
             "nodes_visited": list(final.nodes_visited) if final else [],
             "nodes_confirmed_by": list(final.confirmed_by) if final else [],  # issue 14: image or odometry
+            "nodes_confirmed_how": list(final.confirmed_how) if final else [],  # ... by what (node-view, ...)
             "mission_state": final.state if final else "none",
             "wall_s": round(self.wall_s(), 2),
             "seed": self.opts.seed,
