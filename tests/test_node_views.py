@@ -166,3 +166,17 @@ def test_node_views_are_stored_beside_the_map_and_a_newer_format_is_a_clear_erro
         load_node_views(tmp_path)
     matcher, note = nv.node_view_matcher(tmp_path)  # the matcher goes on without them, and says why
     assert matcher is None and "not used" in note
+
+
+def test_a_teach_runs_node_views_are_the_last_metre_before_each_node_and_the_first_after_it():
+    from vnav.common.teach_run import TeachLink, node_views_from_links
+
+    pos = np.arange(0.0, 10.0 + 1e-9, 0.05)
+    images = np.stack([texture(i) for i in range(len(pos))])
+    links = [TeachLink(n, images, pos, 10.0) for n in "ABC"]  # D not taught: its nodes get no views of it
+    views = {v.node: v for v in node_views_from_links(square_map(), links)}
+    c1 = views["c1"]
+    assert c1.sides == [nv.BEFORE] * 11 + [nv.AFTER] * 11 and c1.links == ["A"] * 11 + ["B"] * 11
+    assert np.allclose(c1.offsets_m, np.r_[OFFSETS, OFFSETS])
+    assert np.array_equal(c1.images[0], images[-1]) and np.array_equal(c1.images[11], images[0])  # at the node
+    assert views["c3"].sides == [nv.BEFORE] * 11 and views["s"].sides == [nv.AFTER] * 11 and "e" not in views
