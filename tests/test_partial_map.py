@@ -68,15 +68,18 @@ def test_the_matcher_process_stays_up_on_a_partial_map_and_says_so_in_health(bus
     folder = _partial_office(tmp_path)
     proc = bus.spawn("run", "matcher", "--map", str(folder))
     node = bus.node("feeder")
-    health, places = [], []
+    health, places, views = [], [], []
     node.subscribe(topics.HEALTH.at("matcher"), health.append)
     node.subscribe(topics.PLACE, places.append)
+    node.subscribe(topics.PLACE_NODE, views.append)  # the map's node views (issue 14), for the mission
     thumbs = node.publisher(topics.CAMERA_THUMB)
 
     def answered():
         thumbs.put(Image.from_array(np.full(teach_run.THUMB[::-1], 128, np.uint8), 0, 0))
-        return places and any("partial map" in h.detail for h in health)
+        return places and views and any("partial map" in h.detail for h in health)
 
     assert wait_for(answered, timeout=20.0, interval=0.2), proc.log()
     assert proc.alive()
+    assert {s[0] for s in views[-1].scores} == {"start", "corner1", "corner2", "corner3", "end"}
+    assert "node views: 88 views of 5 nodes" in proc.log(), proc.log()
     assert proc.log().count("driven on odometry and the VP alone") == 1, proc.log()  # said once
