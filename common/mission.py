@@ -82,6 +82,10 @@ class MissionConfig:
     switch_sigma_m: float = 0.15  # where the match moves to the next reference, vs the cells' boundary
     switch_lag_m: float = 0.0  # ... and how far past the boundary it does so on average (the matcher's
     # hysteresis and the estimate's latency; measured for the demo: tools/demo.py)
+    switch_lag_frames: float = 0.0  # ... or how many estimates after the robot crossed it: the tracker's
+    # belief needs a few frames to move over a boundary, so the lag in metres grows with the speed (at an
+    # end wall the robot creeps, mid-corridor it drives): the point is put that many estimates' odometry
+    # earlier (measured for the demo, leave-one-out: docs/mission.md)
     scale_sigma: float = 0.05  # prior on odometry's scale error
     gate_m: float = 0.5  # a switch further than this from the fit is rejected
     dead_reckon_m: float = 1.5  # a confident match this close to the end, then odometry to it, confirms too
@@ -142,6 +146,7 @@ class MissionConfig:
             "dead_reckon_m",
             "end_zone_m",
             "switch_lag_m",
+            "switch_lag_frames",
         ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -216,6 +221,8 @@ class _Track:
     cand_index: int = -1  # the latest matched reference, how many times in a row, and d when first seen
     cand_hits: int = 0
     cand_d: float = 0.0
+    cand_step: float = 0.0  # odometry per estimate when it was first seen (the switch lag in frames)
+    est_d: list = field(default_factory=list)  # d at the latest estimates along this link (the last 8)
     rejected: int = 0  # switches rejected by the gate
     end_hits: int = 0  # confident end matches in a row
     other_end_hits: int = 0  # while stopped at this link's end: confident matches of another link's end
@@ -501,6 +508,7 @@ class Mission:
             return
         cfg = self.config
         tr = self.track
+        tr.est_d = [*tr.est_d[-7:], tr.d]  # one per frame the matcher processed: its pace in metres
         link = self.legs[self.leg].link
         tracked = est.state in ("tracking", "relocalised")  # not lost, not "unmapped" (lost on a partial map)
         usable = tracked and est.confidence >= cfg.min_confidence and est.ref_count >= 1
@@ -867,6 +875,8 @@ class Mission:
         cfg = self.config
         if k != tr.cand_index:
             tr.cand_index, tr.cand_hits, tr.cand_d = k, 0, tr.d
+            n = len(tr.est_d) - 1
+            tr.cand_step = (tr.est_d[-1] - tr.est_d[0]) / n if n > 0 else 0.0
         tr.cand_hits += 1
         if tr.last_index < 0:
             tr.last_index = k
@@ -875,10 +885,11 @@ class Mission:
             return
         tr.last_index = k
         z = (pos[k - 1] + pos[k]) / 2 + cfg.switch_lag_m
-        if abs(z - (tr.a + tr.b * tr.cand_d)) > cfg.gate_m:
+        d = tr.cand_d - cfg.switch_lag_frames * tr.cand_step  # where odometry was when it crossed
+        if abs(z - (tr.a + tr.b * d)) > cfg.gate_m:
             tr.rejected += 1
             return
-        tr.points.append((tr.cand_d, z, cfg.switch_sigma_m))
+        tr.points.append((d, z, cfg.switch_sigma_m))
         tr.fit(cfg.scale_sigma)
 
     def _end_position(self, link: Link) -> float:

@@ -83,6 +83,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "next, on average (its hysteresis and latency; default 0)",
     )
     p.add_argument(
+        "--switch-lag-frames",
+        type=float,
+        default=c.switch_lag_frames,
+        help="estimates after the robot crossed two references' cells' boundary that the matcher moves on "
+        "(its belief's lag, in frames: metres grow with the speed; default 0)",
+    )
+    p.add_argument(
         "--end-zone",
         type=float,
         default=c.end_zone_m,
@@ -162,6 +169,7 @@ def config_from_args(args) -> MissionConfig:
         slow_zone_m=args.slow_zone,
         end_zone_m=args.end_zone,
         switch_lag_m=args.switch_lag,
+        switch_lag_frames=args.switch_lag_frames,
         place_timeout_s=args.place_timeout,
         min_confidence=args.min_confidence,
         confirm_count=args.confirm_count,

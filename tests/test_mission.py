@@ -420,6 +420,38 @@ def test_a_matcher_that_switches_late_is_compensated_by_the_switch_lag():
     assert all(s == pytest.approx(10.0, abs=0.06) for s in fixed)
 
 
+@pytest.mark.parametrize("speed", [0.5, 0.2])
+def test_a_matcher_that_switches_frames_late_is_compensated_at_any_speed_by_the_lag_in_frames(speed):
+    """The tracker moves over a cells' boundary a few frames after the robot crossed it, so its lag in
+    metres grows with the speed: switch_lag_frames (4 here) puts the turn on the last reference whether the
+    robot drove fast or crept; a lag in metres tuned for one speed would not."""
+    positions = {n: [float(i) for i in range(11)] for n in "ABCD"}
+
+    def turns(frames):
+        cfg = MissionConfig(speed_m_s=speed, approach_speed_m_s=min(0.3, speed), switch_lag_frames=frames)
+        m = Mission(square_map(), cfg, positions=positions)
+        m.start_tour(0.0)
+        w = World(m)
+        seen: list[tuple[int, float]] = []  # (link, true s) of every frame, for a matcher 4 frames late
+
+        def late():
+            seen.append((w.link_i, w.s_true))
+            i, s = seen[-5] if len(seen) >= 5 else (w.link_i, 0.0)
+            k = min(10, max(0, round(s if i == w.link_i else 0.0)))
+            return PlaceEstimate(
+                link=w.route[w.link_i].refs, ref_index=k, ref_count=11, confidence=0.9, state="tracking"
+            )
+
+        w.estimate = late
+        assert w.run_until(lambda: m.status != "running", seconds=600)
+        assert m.status == "succeeded", w.log
+        return [s for _, s, _ in w.turns]
+
+    late, fixed = turns(0.0), turns(4.0)
+    assert all(s > 10.04 for s in late), late
+    assert all(s == pytest.approx(10.0, abs=0.07) for s in fixed), fixed  # (a step of the world: 0.03-0.05 m)
+
+
 def test_a_matcher_lost_in_the_last_metre_still_confirms_the_node_by_dead_reckoning():
     positions = {n: [float(x) for x in range(11)] for n in "ABCD"}
     m = Mission(square_map(), positions=positions)
