@@ -63,6 +63,7 @@ BENCHES: dict[str, str] = {
     "match": "matching latency and accuracy, against plain SSD on the same references",
     "record": "recording throughput, against writing the same payloads to a file",
     "mission": "closed-loop tours: lateral error, place-correct ratio, wall contact",
+    "stops": "where the robot stops at each node and the matcher's switch lag, from recorded tours (leave-one-out)",
     "console": "camera frame to its image on the console's page (headless Chromium), and the page's frame rate",
     "routes": "the way back and chained goals on the office taught both ways, after the one-way tour",
     "ros2": "latency through the ROS 2 edge (command to Twist, odometry, images), against raw puts between two sessions",
