@@ -2,9 +2,10 @@
 
 The mission turns where its position ``s`` reaches a link's last reference; ``s`` is fitted to the moments
 the match moves on from reference k-1 to k, taken as the robot at the boundary of their cells. The tracker
-moves on a few frames after the robot crossed it (``MissionConfig.switch_lag_frames``, docs/mission.md).
-This bench measures both from recorded tours (the simulator's true pose of every frame): per tour, the
-median lag in frames (metres past the boundary over the metres per estimate) and in metres, and the true
+moves on a few frames after the robot crossed it (``MissionConfig.switch_lag_s``, docs/mission.md). This
+bench measures both from recorded tours (the simulator's true pose of every frame): per tour, the median
+lag in seconds (metres past the boundary over odometry's speed, on its stamps' clock), in frames (over the
+metres per estimate) and in metres, and the true
 along-track error of each stop before a turn (negative: short of the node), which the turn in place makes
 the next corridor's lateral offset. ``--from DIR`` reads the tours of ``vnav bench mission --out DIR``;
 ``--runs N`` drives N tours first (``bench/mission.py``'s tours). The lag a tour would be given is the
@@ -51,10 +52,19 @@ def tour_figures(run_dir: Path) -> dict:
         s, _ = c.to_local(p.x, p.y)
         return s - (c.length - topo.links[link].length_m)
 
-    lag_m, lag_frames = [], []
+    odom = run.get(topics.ODOM)
+    odom_t = np.array([t for t, _ in odom])
+
+    def speed(t):  # odometry's over the second before t, on its stamps' clock (as the mission sees it)
+        i, j = int(np.searchsorted(odom_t, t, "right")) - 1, int(np.searchsorted(odom_t, t - 1.0))
+        if i <= j:
+            return 0.0
+        return (odom[i][1].distance - odom[j][1].distance) / (odom_t[i] - odom_t[j])
+
+    lag_m, lag_frames, lag_s = [], [], []
     seen: list[float] = []  # the true s of each estimate's frame along the current corridor
     corridor, last, cand = None, {}, {}
-    for _, e in run.get(topics.PLACE):
+    for t, e in run.get(topics.PLACE):
         p = by_frame.get(e.image_seq)
         if p is None:
             continue
@@ -67,7 +77,7 @@ def tour_figures(run_dir: Path) -> dict:
             continue
         k, c = e.ref_index, cand.get(e.link)
         if c is None or c[0] != k:
-            cand[e.link] = c = [k, 0, len(seen) - 1]
+            cand[e.link] = c = [k, 0, len(seen) - 1, speed(t)]
         c[1] += 1
         if e.link not in last:
             last[e.link] = k
@@ -84,6 +94,8 @@ def tour_figures(run_dir: Path) -> dict:
         lag_m.append(past)
         if step > 1e-3:
             lag_frames.append(past / step)
+        if c[3] > 0.02:
+            lag_s.append(past / c[3])
     stops, prev = [], None
     for _, p in poses:
         if prev is not None and p.corridor != prev.corridor and prev.corridor in pos:
@@ -91,6 +103,7 @@ def tour_figures(run_dir: Path) -> dict:
         if p.corridor:
             prev = p
     return {
+        "lag_s": round(float(np.median(lag_s)), 3) if lag_s else None,
         "lag_frames": round(float(np.median(lag_frames)), 3) if lag_frames else None,
         "lag_m": round(float(np.median(lag_m)), 4) if lag_m else None,
         "switches": len(lag_m),
@@ -119,16 +132,18 @@ def run(args) -> int:
     finally:
         if not args.source:
             shutil.rmtree(base, ignore_errors=True)
-    lags = [t["lag_frames"] for t in tours if t["lag_frames"] is not None]
+    lags = [t["lag_s"] for t in tours if t["lag_s"] is not None]
     loo = [float(np.median(lags[:i] + lags[i + 1 :])) for i in range(len(lags))] if len(lags) > 1 else []
+    frames = [t["lag_frames"] for t in tours if t["lag_frames"] is not None]
     stops = [s for t in tours for s in t["stop_errors_m"]]
     per_tour_stop = [float(np.mean(t["stop_errors_m"])) for t in tours if t["stop_errors_m"]]
     out = {
         "tours": len(tours),
-        "lag_frames_median": round(float(np.median(lags)), 3) if lags else None,
-        "lag_frames_per_tour": lags,
-        # the lag each tour would be given from the others, minus its own (frames)
-        "lag_frames_leave_one_out_error": [round(v - own, 3) for v, own in zip(loo, lags, strict=False)],
+        "lag_s_median": round(float(np.median(lags)), 3) if lags else None,
+        "lag_s_per_tour": lags,
+        # the lag each tour would be given from the others (its median), minus its own, seconds
+        "lag_s_leave_one_out_error": [round(v - own, 3) for v, own in zip(loo, lags, strict=False)],
+        "lag_frames_median": round(float(np.median(frames)), 3) if frames else None,
         "stop_error_m_mean": round(float(np.mean(stops)), 4) if stops else None,
         "stop_error_m_abs_max": round(float(np.max(np.abs(stops))), 4) if stops else None,
         "stop_error_m_per_tour_mean": [round(v, 4) for v in per_tour_stop],

@@ -82,10 +82,11 @@ class MissionConfig:
     switch_sigma_m: float = 0.15  # where the match moves to the next reference, vs the cells' boundary
     switch_lag_m: float = 0.0  # ... and how far past the boundary it does so on average (the matcher's
     # hysteresis and the estimate's latency; measured for the demo: tools/demo.py)
-    switch_lag_frames: float = 0.0  # ... or how many estimates after the robot crossed it: the tracker's
-    # belief needs a few frames to move over a boundary, so the lag in metres grows with the speed (at an
-    # end wall the robot creeps, mid-corridor it drives): the point is put that many estimates' odometry
-    # earlier (measured for the demo, leave-one-out: docs/mission.md)
+    switch_lag_s: float = 0.0  # ... or how many seconds after the robot crossed it: the tracker's belief
+    # needs a few frames to move over a boundary, so the lag in metres grows with the speed (at an end wall
+    # the robot creeps, mid-corridor it drives): the point is put where odometry was that long before, at
+    # odometry's speed over the frames' capture times (the camera's clock, which the lag is measured on);
+    # measured for the demo, leave-one-out: docs/mission.md
     scale_sigma: float = 0.05  # prior on odometry's scale error
     gate_m: float = 0.5  # a switch further than this from the fit is rejected
     dead_reckon_m: float = 1.5  # a confident match this close to the end, then odometry to it, confirms too
@@ -146,7 +147,7 @@ class MissionConfig:
             "dead_reckon_m",
             "end_zone_m",
             "switch_lag_m",
-            "switch_lag_frames",
+            "switch_lag_s",
         ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -221,8 +222,8 @@ class _Track:
     cand_index: int = -1  # the latest matched reference, how many times in a row, and d when first seen
     cand_hits: int = 0
     cand_d: float = 0.0
-    cand_step: float = 0.0  # odometry per estimate when it was first seen (the switch lag in frames)
-    est_d: list = field(default_factory=list)  # d at the latest estimates along this link (the last 8)
+    cand_speed: float = 0.0  # odometry's speed when it was first seen (the switch lag in seconds)
+    cand_gap: float = 0.0  # odometry since the frame before it: the robot crossed somewhere in there
     rejected: int = 0  # switches rejected by the gate
     end_hits: int = 0  # confident end matches in a row
     other_end_hits: int = 0  # while stopped at this link's end: confident matches of another link's end
@@ -286,6 +287,9 @@ class Mission:
         self.last_place_t: float | None = None  # the last usable estimate (confident, on the current link)
         self.last_any_place_t: float | None = None
         self.last_odom_distance: float | None = None
+        # (the frame's capture time, odometry distance) at each place estimate of the last second: the speed
+        # on the camera's clock (the simulator's, in lock-step), which the tracker's lag is measured on
+        self._frame_times: list[tuple[float, float]] = []
         self.odom_jumps = 0  # jumps of Odometry.distance ignored so far
         self._moved: tuple[float, float] = (0.0, 0.0)  # (t, track.d) when the robot last made progress_m
         self.servo_reason = ""  # why the servo says it is stopped, for the current behavior
@@ -503,12 +507,14 @@ class Mission:
 
     def on_place(self, est: PlaceEstimate, t: float) -> None:
         self.last_any_place_t = t
+        stamp, d = (est.stamp_ns * 1e-9 if est.stamp_ns else t), self.last_odom_distance or 0.0
+        kept = [x for x in self._frame_times if stamp - 1.0 <= x[0] < stamp] or self._frame_times[-1:]
+        self._frame_times = [*kept, (stamp, d)]  # the last second, and at least the frame before
         self.place_confidence = est.confidence if est.state in ("tracking", "relocalised") else 0.0
         if self.status not in ACTIVE or self.phase not in (FOLLOW, HOLD):
             return
         cfg = self.config
         tr = self.track
-        tr.est_d = [*tr.est_d[-7:], tr.d]  # one per frame the matcher processed: its pace in metres
         link = self.legs[self.leg].link
         tracked = est.state in ("tracking", "relocalised")  # not lost, not "unmapped" (lost on a partial map)
         usable = tracked and est.confidence >= cfg.min_confidence and est.ref_count >= 1
@@ -875,8 +881,9 @@ class Mission:
         cfg = self.config
         if k != tr.cand_index:
             tr.cand_index, tr.cand_hits, tr.cand_d = k, 0, tr.d
-            n = len(tr.est_d) - 1
-            tr.cand_step = (tr.est_d[-1] - tr.est_d[0]) / n if n > 0 else 0.0
+            tr.cand_speed = self._speed()
+            h = self._frame_times
+            tr.cand_gap = h[-1][1] - h[-2][1] if len(h) >= 2 else 0.0
         tr.cand_hits += 1
         if tr.last_index < 0:
             tr.last_index = k
@@ -885,12 +892,23 @@ class Mission:
             return
         tr.last_index = k
         z = (pos[k - 1] + pos[k]) / 2 + cfg.switch_lag_m
-        d = tr.cand_d - cfg.switch_lag_frames * tr.cand_step  # where odometry was when it crossed
+        # Where odometry was when the robot crossed: the tracker's lag before it, or, when its frames are
+        # further apart than that (a slow workstation), the middle of the gap since the frame before.
+        d = tr.cand_d - max(cfg.switch_lag_s * tr.cand_speed, tr.cand_gap / 2 if cfg.switch_lag_s else 0.0)
         if abs(z - (tr.a + tr.b * d)) > cfg.gate_m:
             tr.rejected += 1
             return
-        tr.points.append((d, z, cfg.switch_sigma_m))
+        # A matcher that processes few frames (a slow workstation) sees the switch late by up to the odometry
+        # between two of its frames: uniform over that gap, so its deviation is the gap / sqrt(12).
+        tr.points.append((d, z, math.hypot(cfg.switch_sigma_m, tr.cand_gap / math.sqrt(12.0))))
         tr.fit(cfg.scale_sigma)
+
+    def _speed(self) -> float:
+        """Odometry's speed over the last second of frames (m/s on the camera's clock), 0 before two."""
+        h = self._frame_times
+        if len(h) < 2 or h[-1][0] <= h[0][0]:
+            return 0.0
+        return max(0.0, (h[-1][1] - h[0][1]) / (h[-1][0] - h[0][0]))
 
     def _end_position(self, link: Link) -> float:
         pos = self.positions.get(link.refs)

@@ -83,11 +83,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "next, on average (its hysteresis and latency; default 0)",
     )
     p.add_argument(
-        "--switch-lag-frames",
+        "--switch-lag-s",
         type=float,
-        default=c.switch_lag_frames,
-        help="estimates after the robot crossed two references' cells' boundary that the matcher moves on "
-        "(its belief's lag, in frames: metres grow with the speed; default 0)",
+        default=c.switch_lag_s,
+        help="seconds after the robot crossed two references' cells' boundary that the matcher moves on "
+        "(its belief's lag: the metres grow with the speed; default 0)",
     )
     p.add_argument(
         "--end-zone",
@@ -169,7 +169,7 @@ def config_from_args(args) -> MissionConfig:
         slow_zone_m=args.slow_zone,
         end_zone_m=args.end_zone,
         switch_lag_m=args.switch_lag,
-        switch_lag_frames=args.switch_lag_frames,
+        switch_lag_s=args.switch_lag_s,
         place_timeout_s=args.place_timeout,
         min_confidence=args.min_confidence,
         confirm_count=args.confirm_count,

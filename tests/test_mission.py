@@ -421,14 +421,14 @@ def test_a_matcher_that_switches_late_is_compensated_by_the_switch_lag():
 
 
 @pytest.mark.parametrize("speed", [0.5, 0.2])
-def test_a_matcher_that_switches_frames_late_is_compensated_at_any_speed_by_the_lag_in_frames(speed):
+def test_a_matcher_that_switches_frames_late_is_compensated_at_any_speed_by_the_lag_in_seconds(speed):
     """The tracker moves over a cells' boundary a few frames after the robot crossed it, so its lag in
-    metres grows with the speed: switch_lag_frames (4 here) puts the turn on the last reference whether the
-    robot drove fast or crept; a lag in metres tuned for one speed would not."""
+    metres grows with the speed: switch_lag_s (4 frames of 0.1 s here) puts the turn on the last reference
+    whether the robot drove fast or crept; a lag in metres tuned for one speed would not."""
     positions = {n: [float(i) for i in range(11)] for n in "ABCD"}
 
-    def turns(frames):
-        cfg = MissionConfig(speed_m_s=speed, approach_speed_m_s=min(0.3, speed), switch_lag_frames=frames)
+    def turns(lag_s):
+        cfg = MissionConfig(speed_m_s=speed, approach_speed_m_s=min(0.3, speed), switch_lag_s=lag_s)
         m = Mission(square_map(), cfg, positions=positions)
         m.start_tour(0.0)
         w = World(m)
@@ -447,7 +447,7 @@ def test_a_matcher_that_switches_frames_late_is_compensated_at_any_speed_by_the_
         assert m.status == "succeeded", w.log
         return [s for _, s, _ in w.turns]
 
-    late, fixed = turns(0.0), turns(4.0)
+    late, fixed = turns(0.0), turns(0.4)
     assert all(s > 10.04 for s in late), late
     assert all(s == pytest.approx(10.0, abs=0.07) for s in fixed), fixed  # (a step of the world: 0.03-0.05 m)
 

@@ -150,11 +150,12 @@ class Demo:
             # on odometry there.
             "servo": {"blind_distance": 3.5},
             "matcher": {"map": str(self.map_dir)},
-            # The matcher names the next reference about 4 frames after the robot crossed the two cells'
-            # boundary, whatever the speed (realistic world, median over tours, docs/mission.md): else the
-            # mission places the robot that far behind where it is (a fixed 0.1 m, measured on the plain
-            # world at corridor speed, stopped it 5-7 cm early where it creeps up to an end wall).
-            "mission": {"map": str(self.map_dir), "switch_lag_frames": 4.0},
+            # The matcher names the next reference about 0.27 s (4 frames) after the robot crossed the two
+            # cells' boundary, whatever the speed (realistic world, median over tours, leave-one-out:
+            # docs/mission.md); else the mission places the robot that far behind where it is (a fixed
+            # 0.1 m, measured on the plain world at corridor speed, stopped it 5-7 cm short of each node,
+            # where it creeps up to the end wall).
+            "mission": {"map": str(self.map_dir), "switch_lag_s": 0.27},
             "recorder": {"out": str(self.recording)},
         }
         if self.topo.floor:
