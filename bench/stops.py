@@ -4,8 +4,8 @@ The mission turns where its position ``s`` reaches a link's last reference; ``s`
 the match moves on from reference k-1 to k, taken as the robot at the boundary of their cells. The tracker
 moves on a few frames after the robot crossed it (``MissionConfig.switch_lag_s``, docs/mission.md). This
 bench measures both from recorded tours (the simulator's true pose of every frame): per tour, the median
-lag in seconds (metres past the boundary over odometry's speed, on its stamps' clock), in frames (over the
-metres per estimate) and in metres, and the true
+lag in seconds (metres past the boundary over odometry's speed, on the recording's clock: the camera's,
+the simulator's in lock-step), in frames (over the metres per estimate) and in metres, and the true
 along-track error of each stop before a turn (negative: short of the node), which the turn in place makes
 the next corridor's lateral offset. ``--from DIR`` reads the tours of ``vnav bench mission --out DIR``;
 ``--runs N`` drives N tours first (``bench/mission.py``'s tours). The lag a tour would be given is the
@@ -55,7 +55,7 @@ def tour_figures(run_dir: Path) -> dict:
     odom = run.get(topics.ODOM)
     odom_t = np.array([t for t, _ in odom])
 
-    def speed(t):  # odometry's over the second before t, on its stamps' clock (as the mission sees it)
+    def speed(t):  # odometry's over the second before t, on the recording's (the frames') clock
         i, j = int(np.searchsorted(odom_t, t, "right")) - 1, int(np.searchsorted(odom_t, t - 1.0))
         if i <= j:
             return 0.0
