@@ -13,6 +13,7 @@ import numpy as np
 from vnav.common import topics
 from vnav.common.bus import BusConfig, Node
 from vnav.common.messages import Behavior, Image, Odometry, ServoState
+from vnav.common.topomap import load_node_views
 
 DOOR_MAP = {
     "format": "vnav-topomap",
@@ -244,6 +245,8 @@ def test_a_scripted_operator_teaches_by_driving_through_the_console_and_vnav_mis
     lengths = [lk["length_m"] for lk in doc["links"]]
     assert doc["tour"] == ["start", "mid", "far"] and all(1.3 < x < 1.9 for x in lengths), doc
     assert (taught / "refs" / "index.json").exists()
+    views = {v.node: v for v in load_node_views(taught)}  # issue 14: each node's own views, beside the map
+    assert set(views) == {"start", "mid", "far"} and views["mid"].sides.count("before") >= 5, views
     demo = Demo(DemoOptions(out=tmp_path / "repeat", map=taught, record=False, report=False, timeout_s=90), quiet=True)
     demo.start()
     try:

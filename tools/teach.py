@@ -250,4 +250,37 @@ def _write_taught_map(out: Path, doc: dict, links, added_to: str | None) -> Path
     save_run(out / f"run-{runs}", links, "vnav teach --drive")  # a drive added later keeps the earlier runs
     refset.save(out, lib)
     (out / "map.json").write_text(json.dumps(doc, indent=1) + "\n")
+    _write_node_views(out, doc, links, added_to)
     return out
+
+
+def _write_node_views(out: Path, doc: dict, links, added_to: str | None) -> None:
+    """Each node's own views (issue 14, ``common/node_views.py``) from the links just driven, beside the
+    map; a drive added to a map keeps that map's views of the links it did not drive again."""
+    import numpy as np
+
+    from vnav.common.node_views import NodeViews
+    from vnav.common.teach_run import node_views_from_links
+    from vnav.common.topomap import load_node_views, parse_map, save_node_views
+
+    new = {v.node: v for v in node_views_from_links(parse_map(doc), links)}
+    driven = {lk.name for lk in links}
+    for v in (load_node_views(added_to) or []) if added_to else []:
+        keep = [i for i, lk in enumerate(v.links) if lk not in driven]
+        if not keep:
+            continue
+        sides, names = [v.sides[i] for i in keep], [v.links[i] for i in keep]
+        old = NodeViews(v.node, v.images[keep], sides, names, v.offsets_m[keep])
+        cur = new.get(v.node)
+        new[v.node] = (
+            old
+            if cur is None
+            else NodeViews(
+                v.node,
+                np.concatenate([cur.images, old.images]),
+                cur.sides + old.sides,
+                cur.links + old.links,
+                np.concatenate([cur.offsets_m, old.offsets_m]),
+            )
+        )
+    save_node_views(out, list(new.values()), "vnav teach --drive")
