@@ -308,6 +308,7 @@ def decode_lenient(payload: bytes):
 
 
 CONFIRMED = "confirmed: "
+CONFIRMED_BY = " confirmed by "
 
 
 def corridor_table(run: Run, topo=None, floor=None, positions: dict | None = None) -> list[dict]:
@@ -322,14 +323,18 @@ def corridor_table(run: Run, topo=None, floor=None, positions: dict | None = Non
     for p in truth:
         if p.corridor and p.corridor not in order:
             order.append(p.corridor)
-    confirmations, following = {}, None
+    confirmations, following, before = {}, None, None
     for _, m in node_events(run.get(topics.MISSION_STATE)):
         if m.event.startswith("following "):
-            following = m.event[len("following ") :].split(":", 1)[0]
+            following, before = m.event[len("following ") :].split(":", 1)[0], following
             if following not in order:
                 order.append(following)
         elif CONFIRMED in m.event and following is not None:
             confirmations[following] = m.event.split(CONFIRMED, 1)[1]
+        elif CONFIRMED_BY in m.event and following is not None:  # the mission's "node X confirmed by how: why"
+            after = "after the turn" in m.event or "the view after it" in m.event  # the node left behind
+            if not after or before is not None:
+                confirmations[before if after else following] = m.event.split(CONFIRMED_BY, 1)[1]
     rows = []
     for name in order:
         poses = [p for p in truth if p.corridor == name]
