@@ -1,7 +1,7 @@
 """The mission executive: a pure state machine that drives a route of the topological map leg by leg.
 
 Inputs (each call carries ``t``, seconds on the caller's monotonic clock; nothing here reads a clock):
-``on_place(PlaceEstimate, t)``, ``on_odom(Odometry, t)``, ``on_servo(ServoState, t)``, ``tick(t)`` and the
+``on_place(PlaceEstimate, t)``, ``on_node_view(NodeView, t)``, ``on_odom(Odometry, t)``, ``on_servo(ServoState, t)``, ``tick(t)`` and the
 commands ``start_tour``, ``goto``, ``cancel``. Outputs: ``behavior`` (the ``Behavior`` the servo loop should
 execute now; a new request has a new ``behavior_id``), ``state(t)`` (a ``MissionState``) and
 ``pop_events()`` (one line per thing that happened, in order).
@@ -11,8 +11,9 @@ odometry (``Odometry.distance``) corrected by appearance: when the references' p
 are known, each confirmed forward switch of the match (k-1 -> k: the robot at the boundary of their
 cells) is a measurement, and ``s`` is a straight-line fit of them against the odometry distance, which
 averages the matcher's errors and absorbs odometry's scale error (``_fuse``). The node at the link's end
-is *confirmed* when the link's last reference(s) are matched with confidence on ``confirm_count``
-estimates in a row, or when a confident match put the robot within ``dead_reckon_m`` of the end and
+is *confirmed* by its own stored views (``on_node_view``, issue 14: the view before the turn, look-alike end
+walls told apart by the view after it), when the link's last reference(s) are matched with confidence on
+``confirm_count`` estimates in a row, or when a confident match put the robot within ``dead_reckon_m`` of the end and
 odometry has covered the rest; the node's action starts once it is confirmed and ``s`` has reached the
 last reference (immediately, when positions are unknown: the paper's rule).
 
