@@ -1,8 +1,8 @@
 """The mission executive: a pure state machine that drives a route of the topological map leg by leg.
 
 Inputs (each call carries ``t``, seconds on the caller's monotonic clock; nothing here reads a clock):
-``on_place(PlaceEstimate, t)``, ``on_node_view(NodeView, t)``, ``on_odom(Odometry, t)``, ``on_servo(ServoState, t)``, ``tick(t)`` and the
-commands ``start_tour``, ``goto``, ``cancel``. Outputs: ``behavior`` (the ``Behavior`` the servo loop should
+``on_place(PlaceEstimate, t)``, ``on_node_view(NodeView, t)``, ``on_odom(Odometry, t)``,
+``on_servo(ServoState, t)``, ``tick(t)`` and the commands ``start_tour``, ``goto``, ``cancel``. Outputs: ``behavior`` (the ``Behavior`` the servo loop should
 execute now; a new request has a new ``behavior_id``), ``state(t)`` (a ``MissionState``) and
 ``pop_events()`` (one line per thing that happened, in order).
 
