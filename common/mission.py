@@ -2,9 +2,10 @@
 
 Inputs (each call carries ``t``, seconds on the caller's monotonic clock; nothing here reads a clock):
 ``on_place(PlaceEstimate, t)``, ``on_node_view(NodeView, t)``, ``on_odom(Odometry, t)``,
-``on_servo(ServoState, t)``, ``tick(t)`` and the commands ``start_tour``, ``goto``, ``cancel``. Outputs: ``behavior`` (the ``Behavior`` the servo loop should
-execute now; a new request has a new ``behavior_id``), ``state(t)`` (a ``MissionState``) and
-``pop_events()`` (one line per thing that happened, in order).
+``on_servo(ServoState, t)``, ``tick(t)`` and the commands ``start_tour``, ``goto``, ``cancel``. Outputs:
+``behavior`` (the ``Behavior`` the servo loop should execute now; a new request has a new
+``behavior_id``), ``state(t)`` (a ``MissionState``) and ``pop_events()`` (one line per thing that
+happened, in order).
 
 Along a link the robot follows the corridor. Its position ``s`` (metres from the link's start) comes from
 odometry (``Odometry.distance``) corrected by appearance: when the references' positions along the link
