@@ -1,18 +1,20 @@
 """The mission executive: a pure state machine that drives a route of the topological map leg by leg.
 
 Inputs (each call carries ``t``, seconds on the caller's monotonic clock; nothing here reads a clock):
-``on_place(PlaceEstimate, t)``, ``on_odom(Odometry, t)``, ``on_servo(ServoState, t)``, ``tick(t)`` and the
-commands ``start_tour``, ``goto``, ``cancel``. Outputs: ``behavior`` (the ``Behavior`` the servo loop should
-execute now; a new request has a new ``behavior_id``), ``state(t)`` (a ``MissionState``) and
-``pop_events()`` (one line per thing that happened, in order).
+``on_place(PlaceEstimate, t)``, ``on_node_view(NodeView, t)``, ``on_odom(Odometry, t)``,
+``on_servo(ServoState, t)``, ``tick(t)`` and the commands ``start_tour``, ``goto``, ``cancel``. Outputs:
+``behavior`` (the ``Behavior`` the servo loop should execute now; a new request has a new
+``behavior_id``), ``state(t)`` (a ``MissionState``) and ``pop_events()`` (one line per thing that
+happened, in order).
 
 Along a link the robot follows the corridor. Its position ``s`` (metres from the link's start) comes from
 odometry (``Odometry.distance``) corrected by appearance: when the references' positions along the link
 are known, each confirmed forward switch of the match (k-1 -> k: the robot at the boundary of their
 cells) is a measurement, and ``s`` is a straight-line fit of them against the odometry distance, which
 averages the matcher's errors and absorbs odometry's scale error (``_fuse``). The node at the link's end
-is *confirmed* when the link's last reference(s) are matched with confidence on ``confirm_count``
-estimates in a row, or when a confident match put the robot within ``dead_reckon_m`` of the end and
+is *confirmed* by its own stored views (``on_node_view``, issue 14: the view before the turn, look-alike end
+walls told apart by the view after it), when the link's last reference(s) are matched with confidence on
+``confirm_count`` estimates in a row, or when a confident match put the robot within ``dead_reckon_m`` of the end and
 odometry has covered the rest; the node's action starts once it is confirmed and ``s`` has reached the
 last reference (immediately, when positions are unknown: the paper's rule).
 
@@ -45,6 +47,7 @@ import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from vnav.common import node_views as nv
 from vnav.common.errors import VnavError
 from vnav.common.messages import (
     BaseStatus,
@@ -52,6 +55,7 @@ from vnav.common.messages import (
     DecodeError,
     MissionCommand,
     MissionState,
+    NodeView,
     Odometry,
     PlaceEstimate,
     Reply,
@@ -80,6 +84,11 @@ class MissionConfig:
     switch_sigma_m: float = 0.15  # where the match moves to the next reference, vs the cells' boundary
     switch_lag_m: float = 0.0  # ... and how far past the boundary it does so on average (the matcher's
     # hysteresis and the estimate's latency; measured for the demo: tools/demo.py)
+    switch_lag_s: float = 0.0  # ... or how many seconds after the robot crossed it: the tracker's belief
+    # needs a few frames to move over a boundary, so the lag in metres grows with the speed (at an end wall
+    # the robot creeps, mid-corridor it drives): the point is put where odometry was that long before, at
+    # odometry's speed over the frames' capture times (the camera's clock, which the lag is measured on);
+    # measured for the demo, leave-one-out: docs/mission.md
     scale_sigma: float = 0.05  # prior on odometry's scale error
     gate_m: float = 0.5  # a switch further than this from the fit is rejected
     dead_reckon_m: float = 1.5  # a confident match this close to the end, then odometry to it, confirms too
@@ -140,6 +149,7 @@ class MissionConfig:
             "dead_reckon_m",
             "end_zone_m",
             "switch_lag_m",
+            "switch_lag_s",
         ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -214,6 +224,8 @@ class _Track:
     cand_index: int = -1  # the latest matched reference, how many times in a row, and d when first seen
     cand_hits: int = 0
     cand_d: float = 0.0
+    cand_speed: float = 0.0  # odometry's speed when it was first seen (the switch lag in seconds)
+    cand_gap: float = 0.0  # odometry since the frame before it: the robot crossed somewhere in there
     rejected: int = 0  # switches rejected by the gate
     end_hits: int = 0  # confident end matches in a row
     other_end_hits: int = 0  # while stopped at this link's end: confident matches of another link's end
@@ -222,6 +234,10 @@ class _Track:
     ahead_link: str = ""  # a link further on the route that estimates keep naming
     ahead_hits: int = 0
     after_turn_hits: int = 0  # confident matches of this link's first references (the view after the node)
+    node_view_hits: int = 0  # images in a row that are the end node's stored before-view (issue 14)
+    after_view_hits: int = 0  # ... that are the start node's stored after-view of this link
+    other_after_hits: int = 0  # ... that are another node's after-view of this link
+    after_view_done: bool = False  # the start node's after-view has been decided (either way)
 
     def start(self, s: float, sigma: float) -> None:
         self.s, self.d, self.a, self.b = s, 0.0, s, 1.0
@@ -273,6 +289,9 @@ class Mission:
         self.last_place_t: float | None = None  # the last usable estimate (confident, on the current link)
         self.last_any_place_t: float | None = None
         self.last_odom_distance: float | None = None
+        # (the frame's capture time, odometry distance) at each place estimate of the last second: the speed
+        # on the camera's clock (the simulator's, in lock-step), which the tracker's lag is measured on
+        self._frame_times: list[tuple[float, float]] = []
         self.odom_jumps = 0  # jumps of Odometry.distance ignored so far
         self._moved: tuple[float, float] = (0.0, 0.0)  # (t, track.d) when the robot last made progress_m
         self.servo_reason = ""  # why the servo says it is stopped, for the current behavior
@@ -290,6 +309,9 @@ class Mission:
         self.confirmed_by = ""  # how the last node was confirmed: "image" or "odometry" (issue 14)
         self.place_confidence = 1.0  # the latest estimate's calibrated confidence (1 until one arrives)
         self.confirmations: list[tuple[str, str]] = []  # (node, how) for every node confirmed so far
+        self.confirmed_hows: list[str] = []  # ... and by what (messages.CONFIRM_HOW), in the same order
+        self.node_views_seen = False  # the matcher compares images with the nodes' stored views (issue 14)
+        self.look_alike: tuple[str, str] = ("", "")  # (node, the node whose before-view looked alike)
         self.base_hold = ""  # why the base holds the robot (base/status's hold, if one of HELD_BY_BASE)
         self.base_hold_detail = ""
         self.held_since = 0.0
@@ -371,6 +393,7 @@ class Mission:
         self.status = "running"
         self.visited = [] if self._mid_link else [links[0].src]
         self.confirmations = []
+        self.confirmed_hows = []
         self._event(
             f"mission {self.mission_id} started: {goal}, {len(links)} links, {self.topo.route_length(links):.1f} m"
         )
@@ -486,6 +509,9 @@ class Mission:
 
     def on_place(self, est: PlaceEstimate, t: float) -> None:
         self.last_any_place_t = t
+        stamp, d = (est.stamp_ns * 1e-9 if est.stamp_ns else t), self.last_odom_distance or 0.0
+        kept = [x for x in self._frame_times if stamp - 1.0 <= x[0] < stamp] or self._frame_times[-1:]
+        self._frame_times = [*kept, (stamp, d)]  # the last second, and at least the frame before
         self.place_confidence = est.confidence if est.state in ("tracking", "relocalised") else 0.0
         if self.status not in ACTIVE or self.phase not in (FOLLOW, HOLD):
             return
@@ -526,7 +552,9 @@ class Mission:
                     link,
                     "image",
                     f"reference {est.ref_index + 1}/{est.ref_count} of {link.name} matched "
-                    f"(confidence {est.confidence:.2f})",
+                    f"(confidence {est.confidence:.2f})"
+                    + ("" if self.node_views_seen else "; the map has no node views: the last-reference rule"),
+                    "reference",
                 )
         else:
             tr.end_hits = 0
@@ -540,6 +568,64 @@ class Mission:
                 self.status = "running"
                 self._set_phase(FOLLOW, t)
         self._check_end(t)
+
+    def on_node_view(self, msg: NodeView, t: float) -> None:
+        """The matcher's comparison of an image with the nodes' stored views (issue 14). Approaching a
+        node (within ``dead_reckon_m`` of the link's end by ``s``), the end node's before-view seen
+        ``confirm_count`` times in a row confirms it ("node-view"); just after the turn, the node's view
+        after it (of the link now followed) tells look-alike end walls apart and confirms by image a node
+        that was reached by odometry ("after-view"). The topology decides between look-alikes: only the
+        node the route expects is asked about, and a view that is clearly another node's is not it."""
+        if not self.node_views_seen:
+            self.node_views_seen = True
+            self._event("node views: the matcher compares each image with the nodes' stored views")
+        if self.status not in ACTIVE or self.phase not in (FOLLOW, HOLD):
+            return
+        cfg, tr, link = self.config, self.track, self.legs[self.leg].link
+        match = nv.match_from_message(msg)
+        self._after_view(link, match)
+        if tr.confirmed or link.name in self.unmapped or tr.s < self._end_position(link) - cfg.dead_reckon_m:
+            tr.node_view_hits = 0
+            return
+        dec = match.decide(link.dst, nv.BEFORE, link.name)
+        tr.node_view_hits = tr.node_view_hits + 1 if dec.ok else 0
+        if tr.node_view_hits < cfg.confirm_count:
+            return
+        tr.confirmed = True
+        self.look_alike = (link.dst, dec.look_alike)
+        self._confirm_by(link, "image", f"its stored view before the turn: {dec.why}", "node-view")
+        self._check_end(t)
+
+    def _after_view(self, link: Link, match: nv.NodeViewMatch) -> None:
+        """Just after a node (the first ``VIEW_SPAN_M`` of the link leaving it): is this its view after the
+        turn? Decided once per link: agreeing ``confirm_count`` times, or naming another node's as often."""
+        tr, node = self.track, link.src
+        if tr.after_view_done or not self.confirmations or self.confirmations[-1][0] != node:
+            return
+        if tr.s > nv.VIEW_SPAN_M + self.config.gate_m:
+            tr.after_view_done = True
+            return
+        dec = match.decide(node, nv.AFTER, link.name)
+        if dec.ok:
+            tr.after_view_hits, tr.other_after_hits = tr.after_view_hits + 1, 0
+        else:
+            tr.after_view_hits, tr.other_after_hits = 0, tr.other_after_hits + 1 if dec.other else 0
+        if tr.other_after_hits >= self.config.confirm_count:
+            tr.after_view_done = True
+            self._event(f"node {node}: the view after the turn does not agree ({dec.why})")
+            return
+        if tr.after_view_hits < self.config.confirm_count:
+            return
+        tr.after_view_done = True
+        alike = self.look_alike[1] if self.look_alike[0] == node else ""
+        before = self.confirmed_hows[-1]
+        if before in ("odometry", "end-view", "reference") or alike:
+            self.confirmations[-1] = (node, "image")
+            self.confirmed_hows[-1] = "after-view"
+            told = f", told apart from the look-alike {alike}" if alike else f" (it was reached by {before})"
+            self._event(f"node {node} confirmed by image: its stored view after the turn{told}: {dec.why}")
+        else:
+            self._event(f"node {node}: its stored view after the turn agrees: {dec.why}")
 
     def on_base(self, st: BaseStatus, t: float) -> None:
         """The base's status: when its safety stage holds the robot, the mission holds (state "held")."""
@@ -661,6 +747,7 @@ class Mission:
             nodes_visited=list(self.visited),
             event=event,
             confirmed_by=[how for _, how in self.confirmations[-1024:]],
+            confirmed_how=self.confirmed_hows[-1024:],
         )
 
     @property
@@ -796,6 +883,9 @@ class Mission:
         cfg = self.config
         if k != tr.cand_index:
             tr.cand_index, tr.cand_hits, tr.cand_d = k, 0, tr.d
+            tr.cand_speed = self._speed()
+            h = self._frame_times
+            tr.cand_gap = h[-1][1] - h[-2][1] if len(h) >= 2 else 0.0
         tr.cand_hits += 1
         if tr.last_index < 0:
             tr.last_index = k
@@ -804,11 +894,23 @@ class Mission:
             return
         tr.last_index = k
         z = (pos[k - 1] + pos[k]) / 2 + cfg.switch_lag_m
-        if abs(z - (tr.a + tr.b * tr.cand_d)) > cfg.gate_m:
+        # Where odometry was when the robot crossed: the tracker's lag before it, or, when its frames are
+        # further apart than that (a slow workstation), the middle of the gap since the frame before.
+        d = tr.cand_d - max(cfg.switch_lag_s * tr.cand_speed, tr.cand_gap / 2 if cfg.switch_lag_s else 0.0)
+        if abs(z - (tr.a + tr.b * d)) > cfg.gate_m:
             tr.rejected += 1
             return
-        tr.points.append((tr.cand_d, z, cfg.switch_sigma_m))
+        # A matcher that processes few frames (a slow workstation) sees the switch late by up to the odometry
+        # between two of its frames: uniform over that gap, so its deviation is the gap / sqrt(12).
+        tr.points.append((d, z, math.hypot(cfg.switch_sigma_m, tr.cand_gap / math.sqrt(12.0))))
         tr.fit(cfg.scale_sigma)
+
+    def _speed(self) -> float:
+        """Odometry's speed over the last second of frames (m/s on the camera's clock), 0 before two."""
+        h = self._frame_times
+        if len(h) < 2 or h[-1][0] <= h[0][0]:
+            return 0.0
+        return max(0.0, (h[-1][1] - h[0][1]) / (h[-1][0] - h[0][0]))
 
     def _end_position(self, link: Link) -> float:
         pos = self.positions.get(link.refs)
@@ -905,15 +1007,18 @@ class Mission:
         tr.after_turn_hits += 1
         if tr.after_turn_hits >= self.config.confirm_count:
             self.confirmations[-1] = (link.src, "image")
+            self.confirmed_hows[-1] = "reference"
             self._event(
                 f"node {link.src} confirmed by image: the view after it, reference {est.ref_index + 1}/"
                 f"{est.ref_count} of {link.name}, matched (confidence {est.confidence:.2f})"
             )
 
-    def _confirm_by(self, link: Link, how: str, why: str) -> None:
-        """Record how the node at the end of ``link`` was confirmed ("image" or "odometry") and say it."""
+    def _confirm_by(self, link: Link, how: str, why: str, detail: str = "") -> None:
+        """Record how the node at the end of ``link`` was confirmed ("image" or "odometry"; ``detail``, one of
+        messages.CONFIRM_HOW, by what) and say it."""
         self.confirmed_by = how
         self.confirmations.append((link.dst, how))
+        self.confirmed_hows.append(detail or ("odometry" if how == "odometry" else "reference"))
         self._event(f"node {link.dst} confirmed by {how}: {why}")
 
     def _arrive(self, t: float) -> None:
@@ -967,6 +1072,7 @@ class Mission:
                 "image",
                 f"stopped at the end of {link.name} by odometry, and the view is a corridor's end "
                 f"({est.state}: {est.link} reference {est.ref_index + 1}/{est.ref_count}; end walls look alike)",
+                "end-view",
             )
             self._arrive(t)
 
@@ -1238,6 +1344,9 @@ class Executive:
 
     def on_base(self, msg: BaseStatus) -> None:
         self._inbox.put((Mission.on_base, msg))
+
+    def on_node_view(self, msg: NodeView) -> None:
+        self._inbox.put((Mission.on_node_view, msg))
 
     def wait(self, timeout: float) -> None:
         """Until an input or a command arrives, or ``timeout`` seconds."""

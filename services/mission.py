@@ -1,7 +1,7 @@
 """``vnav run mission``: the mission executive as a process (its client is ``vnav mission``, tools/mission_client.py).
 
 In: ``place`` (PlaceEstimate), ``base/odom`` (Odometry), ``control/state`` (ServoState), ``base/status``
-(BaseStatus: the base holding the robot), queries on
+(BaseStatus: the base holding the robot), ``place/node`` (NodeView: the nodes' stored views), queries on
 ``mission/goal`` (MissionCommand). Out: ``mission/behavior`` (Behavior: on every change and twice a
 second, so a restarted servo learns the current request), ``mission/state`` (MissionState: five times a
 second, and once for each event with the event's text). The logic is ``common/mission.py`` (``Mission``
@@ -83,6 +83,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "next, on average (its hysteresis and latency; default 0)",
     )
     p.add_argument(
+        "--switch-lag-s",
+        type=float,
+        default=c.switch_lag_s,
+        help="seconds after the robot crossed two references' cells' boundary that the matcher moves on "
+        "(its belief's lag: the metres grow with the speed; default 0)",
+    )
+    p.add_argument(
         "--end-zone",
         type=float,
         default=c.end_zone_m,
@@ -162,6 +169,7 @@ def config_from_args(args) -> MissionConfig:
         slow_zone_m=args.slow_zone,
         end_zone_m=args.end_zone,
         switch_lag_m=args.switch_lag,
+        switch_lag_s=args.switch_lag_s,
         place_timeout_s=args.place_timeout,
         min_confidence=args.min_confidence,
         confirm_count=args.confirm_count,
@@ -189,6 +197,7 @@ def run(args) -> int:
         mission = Mission(topo, cfg, positions, first_behavior_id=first_id, unmapped=unmapped)
         ex = Executive(mission, state_path=args.state_file)
         node.subscribe(topics.PLACE, ex.on_place)
+        node.subscribe(topics.PLACE_NODE, ex.on_node_view)  # issue 14: the nodes' stored views
         node.subscribe(topics.ODOM, ex.on_odom)
         node.subscribe(topics.CONTROL_STATE, ex.on_servo)
         node.subscribe(topics.BASE_STATUS, ex.on_base)  # the base's safety stage holding the robot: "held"

@@ -150,10 +150,12 @@ class Demo:
             # on odometry there.
             "servo": {"blind_distance": 3.5},
             "matcher": {"map": str(self.map_dir)},
-            # The matcher names the next reference ~8 cm past the two cells' boundary (median over 11 tours,
-            # at the frame's true position), and its estimate arrives one frame (3 cm) later: 0.1 m, else
-            # the mission places the robot that far behind where it is and stops it past each node.
-            "mission": {"map": str(self.map_dir), "switch_lag": 0.1},
+            # The matcher names the next reference about 0.27 s (4 frames) after the robot crossed the two
+            # cells' boundary, whatever the speed (realistic world, median over tours, leave-one-out:
+            # docs/mission.md); else the mission places the robot that far behind where it is (a fixed
+            # 0.1 m, measured on the plain world at corridor speed, stopped it 5-7 cm short of each node,
+            # where it creeps up to the end wall).
+            "mission": {"map": str(self.map_dir), "switch_lag_s": 0.27},
             "recorder": {"out": str(self.recording)},
         }
         if self.topo.floor:
@@ -332,6 +334,7 @@ class Demo:
             "success": success,
             "nodes_visited": list(final.nodes_visited) if final else [],
             "nodes_confirmed_by": list(final.confirmed_by) if final else [],  # issue 14: image or odometry
+            "nodes_confirmed_how": list(final.confirmed_how) if final else [],  # ... by what (node-view, ...)
             "mission_state": final.state if final else "none",
             "wall_s": round(self.wall_s(), 2),
             "seed": self.opts.seed,
