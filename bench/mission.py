@@ -42,7 +42,16 @@ ROW = (
     "vp_valid_mid_ratio",
     "vp_mid_frames",
     "corner_offset_m",
+    "lateral_by_phase",
 )
+
+# The phases of a corridor that the lateral error is split into (bench figures, not targets): the first
+# AFTER_TURN_M metres of each corridor after a turn (converging from where the stop at the node left it),
+# the last END_ZONE_M (the mission's end zone: the servo steers on its track) and, within either, the frames
+# with no valid VP for a second (blind: on odometry alone); the rest is mid-corridor.
+AFTER_TURN_M = 3.0
+END_ZONE_M = 4.5
+PHASES = ("after_turn", "mid", "end", "blind")
 
 
 def vp_figures(recording_files, floor) -> dict:
@@ -74,12 +83,43 @@ def vp_figures(recording_files, floor) -> dict:
         first.setdefault(pose.corridor, pose.lateral)
     starts = [v for k, v in first.items() if k and k != next(iter(first), None)]
     return {
+        "lateral_by_phase": lateral_by_phase(run, floor),
         "corner_offset_m": round(float(np.mean(starts)), 4) if starts else None,
         "vp_valid_mid_ratio": round(mid_valid / mid, 4) if mid else None,
         "vp_mid_frames": mid,
         "errors": errors,
         "sigmas": sigmas,
     }
+
+
+def lateral_by_phase(run, floor) -> dict:
+    """RMS lateral error (m) by phase of its corridor (``PHASES``), over the frames that the tour's RMS
+    figure counts (from the first within 5 cm of the centre line on, common/tour_metrics.py)."""
+    valid_t = {m.image_seq: bool(m.valid) for _, m in run.get(topics.VISION_VP)}
+    poses = [m for _, m in run.get(topics.SIM_POSE)]
+    settled = [i for i, m in enumerate(poses) if abs(m.lateral) <= 0.05]
+    start_s: dict = {}
+    first_corridor = poses[0].corridor if poses else ""
+    last_valid = None
+    sq: dict = {k: [] for k in PHASES}
+    for i, m in enumerate(poses):
+        if valid_t.get(m.frame_seq):
+            last_valid = m.sim_time_s
+        if not m.corridor or not settled or i < settled[0]:
+            continue
+        c = floor.corridor(m.corridor)
+        s, _ = c.to_local(m.x, m.y)
+        s0 = start_s.setdefault(m.corridor, s)
+        if last_valid is None or m.sim_time_s - last_valid > 1.0:
+            phase = "blind"
+        elif m.corridor != first_corridor and s - s0 < AFTER_TURN_M:
+            phase = "after_turn"
+        elif s > c.length - END_ZONE_M:
+            phase = "end"
+        else:
+            phase = "mid"
+        sq[phase].append(m.lateral**2)
+    return {k: (round(float(np.sqrt(np.mean(v))), 4) if v else None) for k, v in sq.items()}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -169,6 +209,7 @@ def one_tour(i: int, args, rng, base: Path) -> dict:
                 vp_valid_mid_ratio=vp["vp_valid_mid_ratio"],
                 vp_mid_frames=vp["vp_mid_frames"],
                 corner_offset_m=vp["corner_offset_m"],
+                lateral_by_phase=vp["lateral_by_phase"],
             )
             errors = list(zip(vp["errors"], vp["sigmas"], strict=True))
         except (OSError, VnavError, ValueError) as e:
@@ -215,6 +256,8 @@ def run(args) -> int:
         "vp_valid_mid_ratio_min": stat("vp_valid_mid_ratio", np.min),
         "vp_valid_mid_ratio_mean": stat("vp_valid_mid_ratio", np.mean),
         "corner_offset_m_mean": stat("corner_offset_m", np.mean),
+        # RMS lateral error by phase of the corridor (PHASES): mean over the runs, and the worst run's
+        "lateral_by_phase_m": _by_phase(runs),
         # sigma against the true VP over every valid frame of every tour (common/vp_truth.py)
         "vp_sigma_calibration": vp_truth.calibration([e for e, _ in pairs], [s for _, s in pairs]),
         "place_correct_ratio_min": stat("place_correct_ratio", np.min),
@@ -239,3 +282,12 @@ def run(args) -> int:
 def _by_image(how: list) -> float | None:
     """Issue 14: the share of "image" among the nodes' confirmations."""
     return round(how.count("image") / len(how), 4) if how else None
+
+
+def _by_phase(runs: list) -> dict:
+    out = {}
+    for k in PHASES:
+        vals = [(r.get("lateral_by_phase") or {}).get(k) for r in runs]
+        vals = [v for v in vals if v is not None]
+        out[k] = {"mean": round(float(np.mean(vals)), 4), "max": round(float(np.max(vals)), 4)} if vals else None
+    return out

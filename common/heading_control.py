@@ -40,11 +40,19 @@ Losing the VP (``vp_lost``: the one rule, on the VPs' clock)
 The corridor track (``CorridorTrack``, when odometry's path length is given)
     The corridor's axis in the odometry frame and the robot's lateral offset, learnt from the accepted VPs.
     It gates: a frame whose axis or offset is far off the track is ignored (not valid), unless
-    ``relock_frames`` in a row agree among themselves. And it steers where the VP cannot be trusted: near
-    a corridor's end (``near_end``, from the mission, which knows where the link ends; the guidelines
-    drift by degrees there before they vanish) and in the blind distance, the heading reference is the
-    track's axis (carried on at the drift rate odometry's heading showed) turned towards the centre line by
-    the dead-reckoned offset, ``atan(k_o sin p cos p x_r / h)``: the heading eq. (8) settles on.
+    ``relock_frames`` in a row agree among themselves. And it steers, once it has ``track_min_frames``: the
+    heading reference is the track's axis (carried on at the drift rate odometry's heading showed) turned
+    towards the centre line by the offset, ``atan(x_r / settle_m)`` (at most ``max_approach_deg``), so
+    that the offset decays over ``settle_m`` (1 m: a corridor-start offset of 10 cm is within 1 cm after
+    ~2.5 m, without overshoot; eq. 8's own equilibrium, ``atan(k_o sin p cos p x_r / h)``, decays over
+    ``h / (k_o sin p cos p)``, 3.8 m, and steers on each frame's raw delta_x). Eq. (8) is the law with the
+    VP's filtered values: the axis (x_v over the last metre) and the offset (a Kalman filter on delta_x
+    whose measurement variance is the VP's sigma, so a frame the estimator doubts moves it less, and
+    dead-reckoned between frames so the loop has no filter lag); ``settle_m = 0`` steers on eq. (8)
+    itself. Near a corridor's end (``near_end``, from the mission, which knows where the link ends; the
+    guidelines drift by degrees there before they vanish, and the one on the side that opens into the next
+    corridor is pulled off by several pixels, always the same way) delta_x does not move the offset
+    (``near_end_lateral_gain`` 0), and in the blind distance nothing does: the offset is dead-reckoned.
     (The floor-edge window that once stood in for a skirting board's top taken as the floor edge is gone:
     the estimator now picks the floor edge itself, common/vanishing_point.py's ``_floor_edges``.)
 
@@ -95,9 +103,17 @@ class ControlParams:
     axis_gate_deg: float = 1.5  # a frame whose axis (heading minus x_v's angle) is this far off is rejected
     lateral_gate_m: float = 0.15  # ... or whose offset (from delta_x) is this far off the dead-reckoned one
     relock_frames: int = 15  # ... unless this many in a row agree among themselves: a real change
-    lateral_gain: float = 0.2  # share of each accepted delta_x's innovation taken into the offset
+    # The offset is a scalar Kalman filter: dead-reckoned between frames (its variance growing by
+    # offset_walk_m^2 per metre: the axis's error, odometry's), each frame's delta_x weighted by its variance,
+    # which is sigma (taken as delta_x's error, pixels, at least lateral_sigma_floor_px) through the camera
+    lateral_sigma_floor_px: float = 0.5
+    offset_walk_m: float = 0.02  # m per sqrt(m)
+    settle_m: float = 1.0  # steering on the track, the offset decays over this length (0: eq. 8 only)
+    max_approach_deg: float = 20.0  # ... at most this steep towards the centre line
     near_end_gate_scale: float = 0.5  # near a corridor's end the gates are this much tighter (no relock) ...
-    near_end_lateral_gain: float = 0.05  # ... and the offset follows the VP more slowly
+    near_end_lateral_gain: float = 0.0  # ... and delta_x's weight there is this share of the usual: the
+    # guideline on the side that opens into the next corridor, or meets the end wall, is pulled off by
+    # several pixels, always the same way (measured: 5-20 cm of bias), so it must not move the offset
     max_axis_drift_deg_m: float = 1.0  # the fitted drift of the axis in the odometry frame is clipped to this
     # (0: no drift model)
     # camera (to turn pixels into angles): s_u, pitch and cam_height are what the closed forms of
@@ -144,8 +160,9 @@ class CorridorTrack:
     common/camera_model.py). In the odometry frame the axis drifts along the corridor at a rate that is
     mostly the base's (unequal wheel diameters: ~0.25 deg/m on the simulated Labmate): that rate is a
     least-squares slope over every corridor driven so far (``prior``: the previous corridors' sums), the
-    axis's level the mean of the last ``track_window_m`` metres. The offset is a complementary filter:
-    dead-reckoned with odometry between frames, pulled towards each measurement by ``lateral_gain``.
+    axis's level the mean of the last ``track_window_m`` metres. The offset is a scalar Kalman filter:
+    dead-reckoned with odometry between frames (variance growing by ``offset_walk_m^2`` a metre), each
+    measurement weighted by the variance its sigma gives (``lateral_var``).
 
     Uses: a frame far off both (the guidelines meeting an end wall, a door edge) is rejected, unless
     ``relock_frames`` in a row agree among themselves; and where the VP cannot be trusted (the last metres
@@ -161,6 +178,7 @@ class CorridorTrack:
         self.samples: deque = deque(maxlen=1000)  # (distance, axis) of accepted frames, last track_window_m metres
         self.pending: list = []  # (distance, axis, offset) of frames rejected in a row
         self.offset = 0.0  # metres, left positive, at distance self._d
+        self.offset_var = math.inf  # its variance, m^2 (no measurement yet)
         self._d: float | None = None
         self._theta = 0.0
         self._fit: tuple[float, float, float] | None = None  # (d0, axis at d0, slope) of the last fit
@@ -207,13 +225,32 @@ class CorridorTrack:
             mid = self._theta + wrap(heading - self._theta) / 2
             step = math.sin(wrap(mid - self.axis(distance))) * ds
             self.offset += step
+            self.offset_var += self.p.offset_walk_m**2 * ds
         self._d, self._theta = distance, heading
 
-    def offer(self, distance: float, heading: float, x_v: float, delta_x: float | None, strict: bool = False) -> bool:
-        """A valid frame: True if accepted (it then updates the track), False if rejected as an outlier.
-        ``strict`` (near a corridor's end, where the guidelines drift): tighter gates, no relock, a slower
-        offset. ``delta_x`` None (a VP without both guidelines): the axis only; the offset is dead-reckoned."""
+    def lateral_var(self, sigma: float) -> float:
+        """The variance (m^2) of the offset one frame's delta_x says: its error taken as the VP's sigma
+        (pixels; the guidelines' fit errors that make x_v's make their crossings'), through the closed form's
+        slope ``S_u sin p / h`` pixels per metre."""
         p = self.p
+        px = max(sigma if math.isfinite(sigma) else 1e6, p.lateral_sigma_floor_px)
+        return (px * p.cam_height / (p.s_u * math.sin(p.pitch))) ** 2
+
+    def offer(
+        self,
+        distance: float,
+        heading: float,
+        x_v: float,
+        delta_x: float | None,
+        strict: bool = False,
+        sigma: float = 0.0,
+    ) -> bool:
+        """A valid frame: True if accepted (it then updates the track), False if rejected as an outlier.
+        ``strict`` (near a corridor's end, where the guidelines drift): tighter gates, no relock, delta_x
+        weighted by ``near_end_lateral_gain`` only. ``delta_x`` None (a VP without both guidelines): the axis
+        only; the offset is dead-reckoned. ``sigma`` (pixels) weights the frame's delta_x."""
+        p = self.p
+        r = self.lateral_var(sigma)
         self.advance(distance, heading)
         axis, off = self.measure(heading, x_v, 0.0 if delta_x is None else delta_x)
         if delta_x is None:
@@ -237,16 +274,20 @@ class CorridorTrack:
                 self._sums, self._ref, self._last_d = [0.0] * 5, None, None
                 for d, a, _ in pend:
                     self._add(d, a)
-                self.offset = pend[-1][2]
+                self.offset, self.offset_var = pend[-1][2], max(r, p.lateral_gate_m**2)
                 self._refit()
                 return True
         self.pending.clear()
         self._add(distance, axis)
         first = self._fit is None
         self._refit()
-        gain = p.near_end_lateral_gain if strict else p.lateral_gain
         if delta_x is not None:
-            self.offset = off if first else self.offset + gain * (off - self.offset)
+            if first or not math.isfinite(self.offset_var):
+                self.offset, self.offset_var = off, r
+            else:
+                gain = self.offset_var / (self.offset_var + r) * (p.near_end_lateral_gain if strict else 1.0)
+                self.offset += gain * (off - self.offset)
+                self.offset_var *= 1.0 - gain
         return True
 
     def _add(self, distance: float, axis: float) -> None:
@@ -405,7 +446,7 @@ class HeadingController:
         if (
             self.kind == "follow_corridor"
             and distance is not None
-            and not self.track.offer(distance, heading_at_image, x_v, delta_x, strict=steering_on_track)
+            and not self.track.offer(distance, heading_at_image, x_v, delta_x, strict=steering_on_track, sigma=sigma)
         ):
             self.rejected_total += 1  # off the corridor's track (an end wall's edges, a door's)
             if not steering_on_track:
@@ -415,8 +456,8 @@ class HeadingController:
         self.last_valid_t = t
         self.last_valid_distance = distance
         self.quality = confidence(sigma, self.p)
-        if self.kind != "follow_corridor" or steering_on_track:
-            return  # (near the end a VP refines the track, which steers)
+        if self.kind != "follow_corridor" or self._on_track(distance):
+            return  # (the VP refined the track, which steers)
         if not self._ref_set:
             self.heading_ref, self._ref_set = heading_at_image, True
         # the error the robot would see if it already had the reference heading (x_v grows to the right
@@ -462,7 +503,7 @@ class HeadingController:
                 f"no valid vanishing point: holding the heading on odometry ({gone:.1f} m)",
             )
         q = self.quality
-        on_track = self.near_end and self.track.ready and distance is not None
+        on_track = self._on_track(distance)
         if on_track:
             self._steer_on_track(distance, heading)
         err = wrap(self.heading_ref - heading)
@@ -494,16 +535,24 @@ class HeadingController:
         since = self.last_vp_t if lost == "no vanishing point" else self.last_valid_t
         return f"{lost} yet" if since is None else f"{lost} for {t - since:.1f} s"
 
+    def _on_track(self, distance: float | None) -> bool:
+        """Whether the track steers now (near the end, or everywhere with ``settle_m``), not eq. (8) itself."""
+        return distance is not None and self.track.ready and (self.near_end or self.p.settle_m > 0)
+
     def _steer_on_track(self, distance: float | None, heading: float) -> None:
         """The heading reference from the corridor's track: its axis, turned towards the centre line by the
-        dead-reckoned offset as the VP law would (the heading it settles on for an offset, eq. 8 with k_o)."""
+        offset (filtered, dead-reckoned between frames) so that it decays over ``settle_m``; with
+        ``settle_m`` 0, by the heading eq. (8) settles on for that offset (k_o)."""
         p = self.p
         if distance is None or not self.track.ready:
             return
         self.track.advance(distance, heading)
-        self.heading_ref = self.track.axis(distance) - math.atan(
-            p.offset_gain * math.sin(p.pitch) * math.cos(p.pitch) * self.track.offset / p.cam_height
-        )
+        if p.settle_m > 0:
+            lim = math.radians(p.max_approach_deg)
+            lean = max(-lim, min(lim, math.atan(self.track.offset / p.settle_m)))
+        else:
+            lean = math.atan(p.offset_gain * math.sin(p.pitch) * math.cos(p.pitch) * self.track.offset / p.cam_height)
+        self.heading_ref = self.track.axis(distance) - lean
 
     def _see_odometry(self, t: float, distance: float | None) -> None:
         if distance is not None and (self._odom_distance is None or distance > self._odom_distance):

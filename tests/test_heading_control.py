@@ -346,3 +346,54 @@ def test_a_vp_without_guidelines_steers_on_the_tracks_offset_not_on_zero():
 
     tracked, zero = run(blank=True), run(blank=False)
     assert abs(tracked) < 0.6 * abs(zero), (tracked, zero)
+
+
+def drive_tracked(xr=0.1, th=0.0, distance=6.0, **params):
+    """Like ``drive``, with odometry's path length given (so the corridor track steers): rows (s, x_r)."""
+    c = HeadingController(ControlParams(speed=0.5, **params))
+    c.set_behavior("follow_corridor", 1, th)
+    t = s = 0.0
+    rows = []
+    while s < distance and t < 100:
+        c.on_vp(t, True, cm.x_v(CAM, th), cm.delta_x_at_pose(CAM, th, xr), 0.5, th, s)
+        cmd = c.command(t, th, s)
+        th += cmd.omega * DT
+        s += cmd.v * math.cos(th) * DT
+        xr += cmd.v * math.sin(th) * DT
+        t += DT
+        rows.append((s, xr))
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("xr", [0.1, -0.06])
+def test_from_a_corridor_start_offset_the_track_centres_the_robot_in_3_m_without_overshoot(xr):
+    """The stop at a node leaves the next corridor's start a few cm off the centre line: steering on the
+    track (settle_m) the robot is within 1 cm of it after 3 m and never crosses it by more than 5 mm;
+    steering on eq. (8) alone (settle_m 0) it is not yet."""
+    rows = drive_tracked(xr=xr)
+    after = rows[rows[:, 0] > 3.0, 1]
+    assert np.abs(after).max() < 0.01
+    assert (rows[:, 1] * np.sign(xr)).min() > -0.005
+    eq8 = drive_tracked(xr=xr, settle_m=0.0)
+    assert abs(eq8[eq8[:, 0] > 3.0, 1][0]) > 0.02
+
+
+def test_sigma_weights_a_frames_offset_and_near_the_end_delta_x_does_not_move_it():
+    """The offset's filter takes each frame's delta_x with the variance its sigma gives: frames with a large
+    sigma move it less than confident ones saying the same; near the end (strict) they do not move it."""
+
+    def offset_after(sigma, strict=False):
+        tr = HeadingController().track
+        s = 0.0
+        for _ in range(30):  # centred, confident
+            s += 0.03
+            tr.offer(s, 0.0, 0.0, 0.0, sigma=0.5)
+        dx = cm.delta_x_closed(CAM, 0.0, 0.08)  # then 8 cm to the left, 10 frames
+        for _ in range(10):
+            s += 0.03
+            tr.offer(s, 0.0, 0.0, dx, strict=strict, sigma=sigma)
+        return tr.offset
+
+    sure, unsure = offset_after(0.5), offset_after(4.0)
+    assert 0.02 < sure < 0.08 and 0.0 < unsure < 0.3 * sure
+    assert offset_after(0.5, strict=True) == pytest.approx(0.0, abs=1e-9)
