@@ -110,6 +110,14 @@ class ControlParams:
     offset_walk_m: float = 0.02  # m per sqrt(m)
     settle_m: float = 1.0  # steering on the track, the offset decays over this length (0: eq. 8 only)
     max_approach_deg: float = 20.0  # ... at most this steep towards the centre line
+    # The corridor's width, from the two guidelines' crossings: a frame whose guidelines imply another width
+    # has one guideline off (a skirting board's top, a door's foot, the opening of a side corridor), which
+    # moves delta_x by half the width's error, so its variance grows by that squared. The width is the
+    # median of the first width_frames frames, then follows the consistent ones by width_rate (about a
+    # corridor's length: a guideline that is off for a whole corridor must not teach it), and carries on to
+    # the next corridor (0: no width check).
+    width_frames: int = 15
+    width_rate: float = 0.002
     near_end_gate_scale: float = 0.5  # near a corridor's end the gates are this much tighter (no relock) ...
     near_end_lateral_gain: float = 0.0  # ... and delta_x's weight there is this share of the usual: the
     # guideline on the side that opens into the next corridor, or meets the end wall, is pulled off by
@@ -172,9 +180,11 @@ class CorridorTrack:
     DRIFT_SKIP_M = 1.5  # the first metres of a corridor (the turn's transient) say nothing of the drift rate
     DRIFT_RIDGE_M3 = 20.0  # prior "no drift", as strong as a ~6 m corridor's evidence
 
-    def __init__(self, p: ControlParams, prior: tuple[float, float] = (0.0, 0.0)):
+    def __init__(self, p: ControlParams, prior: tuple[float, float] = (0.0, 0.0), width: float | None = None):
         self.p = p
         self.prior = prior  # (sum xy, sum xx) of the drift fit over the previous corridors
+        self.width = width  # metres, the corridor's, from the guidelines (None: not yet known)
+        self._widths: list = []  # the first frames' widths, until width_frames
         self.samples: deque = deque(maxlen=1000)  # (distance, axis) of accepted frames, last track_window_m metres
         self.pending: list = []  # (distance, axis, offset) of frames rejected in a row
         self.offset = 0.0  # metres, left positive, at distance self._d
@@ -236,6 +246,35 @@ class CorridorTrack:
         px = max(sigma if math.isfinite(sigma) else 1e6, p.lateral_sigma_floor_px)
         return (px * p.cam_height / (p.s_u * math.sin(p.pitch))) ** 2
 
+    def implied_width(self, x_v: float, crossings) -> float:
+        """The corridor's width (m) the two guidelines imply: each one's distance to its wall from where it
+        crosses the principal row (``crossings``: relative to ``x_v``, pixels), the inverse of
+        common/camera_model.py's ``row0_crossing``, summed."""
+        p = self.p
+        th = cm.heading_from_xv(p, x_v)
+        return (crossings[1] - crossings[0]) * p.cam_height * math.cos(th) / (p.s_u * math.sin(p.pitch))
+
+    def _width_var(self, x_v: float, crossings, learn: bool) -> float:
+        """The variance (m^2) a frame's delta_x gets from its guidelines' width disagreeing with the
+        corridor's (half the width's error: one guideline off moves delta_x by half its own error); learns
+        the width (``learn``: not near the end)."""
+        p = self.p
+        if crossings is None or p.width_rate <= 0 or p.width_frames <= 0:
+            return 0.0
+        w = self.implied_width(x_v, crossings)
+        if not math.isfinite(w):
+            return 0.0
+        if self.width is None:
+            if learn:
+                self._widths.append(w)
+                if len(self._widths) >= p.width_frames:
+                    self.width = float(sorted(self._widths)[len(self._widths) // 2])
+            return 0.0
+        err = w - self.width
+        if learn:
+            self.width += p.width_rate * max(-0.1, min(0.1, err))
+        return (err / 2.0) ** 2
+
     def offer(
         self,
         distance: float,
@@ -244,13 +283,15 @@ class CorridorTrack:
         delta_x: float | None,
         strict: bool = False,
         sigma: float = 0.0,
+        crossings=None,
     ) -> bool:
         """A valid frame: True if accepted (it then updates the track), False if rejected as an outlier.
         ``strict`` (near a corridor's end, where the guidelines drift): tighter gates, no relock, delta_x
         weighted by ``near_end_lateral_gain`` only. ``delta_x`` None (a VP without both guidelines): the axis
-        only; the offset is dead-reckoned. ``sigma`` (pixels) weights the frame's delta_x."""
+        only; the offset is dead-reckoned. ``sigma`` (pixels) weights the frame's delta_x, and so does the
+        width its guidelines' ``crossings`` (left, right, relative to x_v) imply."""
         p = self.p
-        r = self.lateral_var(sigma)
+        r = self.lateral_var(sigma) + self._width_var(x_v, crossings if delta_x is not None else None, not strict)
         self.advance(distance, heading)
         axis, off = self.measure(heading, x_v, 0.0 if delta_x is None else delta_x)
         if delta_x is None:
@@ -397,7 +438,7 @@ class HeadingController:
             self.last_valid_t = None
             self.last_valid_distance = None
             # a new corridor: a new track, which inherits what the last one learnt of odometry's drift
-            self.track = CorridorTrack(self.p, self.track.drift_stats())
+            self.track = CorridorTrack(self.p, self.track.drift_stats(), self.track.width)
 
     def _speed(self, asked: float) -> float:
         """The speed a behavior asks (0, or anything not a positive number: the default), capped at max_speed."""
@@ -412,6 +453,7 @@ class HeadingController:
         sigma: float,
         heading_at_image: float,
         distance: float | None = None,
+        crossings=None,
     ) -> None:
         """A VP measurement: ``x_v`` centred (pixels, ``x_v - cx``), ``delta_x`` pixels, ``sigma`` pixels,
         taken when odometry said ``heading_at_image`` (and path length ``distance``). Updates the heading
@@ -446,7 +488,9 @@ class HeadingController:
         if (
             self.kind == "follow_corridor"
             and distance is not None
-            and not self.track.offer(distance, heading_at_image, x_v, delta_x, strict=steering_on_track, sigma=sigma)
+            and not self.track.offer(
+                distance, heading_at_image, x_v, delta_x, strict=steering_on_track, sigma=sigma, crossings=crossings
+            )
         ):
             self.rejected_total += 1  # off the corridor's track (an end wall's edges, a door's)
             if not steering_on_track:

@@ -141,5 +141,7 @@ class ServoLoop:
     def _offer(self, t: float, vp: VanishingPoint, heading: float, distance: float | None) -> None:
         """The VP to the controller, centred and in pixels of a REF_WIDTH image."""
         scale = REF_WIDTH / max(vp.width, 1)
-        dx = vp.delta_x * scale if len(vp.crossings) == 2 else None  # no crossings: no lateral information
-        self.ctl.on_vp(t, vp.valid, (vp.x_v - vp.cx) * scale, dx, vp.sigma * scale, heading, distance)
+        two = len(vp.crossings) == 2
+        dx = vp.delta_x * scale if two else None  # no crossings: no lateral information
+        crossings = (vp.crossings[0] * scale, vp.crossings[1] * scale) if two else None
+        self.ctl.on_vp(t, vp.valid, (vp.x_v - vp.cx) * scale, dx, vp.sigma * scale, heading, distance, crossings)

@@ -397,3 +397,31 @@ def test_sigma_weights_a_frames_offset_and_near_the_end_delta_x_does_not_move_it
     sure, unsure = offset_after(0.5), offset_after(4.0)
     assert 0.02 < sure < 0.08 and 0.0 < unsure < 0.3 * sure
     assert offset_after(0.5, strict=True) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_guideline_off_for_metres_moves_the_offset_less_when_the_two_disagree_on_the_width():
+    """One guideline that is not the floor edge (a skirting board's top, a door's foot) moves delta_x by half
+    its own error; the two guidelines then imply another corridor width than the one learnt from the first
+    frames, and the frame's delta_x weighs less in the offset, by the width's error."""
+
+    def crossings(xr, left_off_px=0.0):
+        xv = cm.x_v(CAM, 0.0)
+        return cm.row0_crossing(CAM, 0.0, xr, 1.0) - xv + left_off_px, cm.row0_crossing(CAM, 0.0, xr, -1.0) - xv
+
+    def offset_after(**params):
+        tr = HeadingController(ControlParams(**params)).track
+        s = 0.0
+        for _ in range(40):  # centred, both guidelines right: the width is learnt (2 m)
+            s += 0.03
+            cr = crossings(0.0)
+            tr.offer(s, 0.0, 0.0, (cr[0] + cr[1]) / 2, sigma=0.5, crossings=cr)
+        for _ in range(60):  # still centred, the left guideline 8 px off (2 m of it)
+            s += 0.03
+            cr = crossings(0.0, left_off_px=-8.0)
+            tr.offer(s, 0.0, 0.0, (cr[0] + cr[1]) / 2, sigma=0.5, crossings=cr)
+        return tr
+
+    checked, unchecked = offset_after(), offset_after(width_rate=0.0)
+    assert checked.width == pytest.approx(2.0, abs=0.05)
+    assert abs(unchecked.offset) > 0.08  # delta_x alone: 4 px, some 14 cm, mostly believed
+    assert abs(checked.offset) < 0.7 * abs(unchecked.offset)  # (the rest: it has nothing better to go on)
