@@ -40,6 +40,12 @@ def add_arguments(p):
     )
     p.add_argument("--k-p", type=float, default=d.k_p, help="eq. (8) gain")
     p.add_argument("--offset-gain", type=float, default=d.offset_gain, help="weight of delta_x (1 in the paper)")
+    p.add_argument(
+        "--settle",
+        type=float,
+        default=d.settle_m,
+        help="steering on the corridor track, the lateral offset decays over this length, m (0: eq. 8 alone)",
+    )
     p.add_argument("--max-omega", type=float, default=d.max_omega, help="the largest turn rate while following, rad/s")
     p.add_argument("--turn-rate", type=float, default=d.turn_rate, help="the largest turn rate in a turn, rad/s")
     p.add_argument(
@@ -84,6 +90,7 @@ def params_from_args(args) -> ControlParams:
     return ControlParams(
         k_p=args.k_p,
         offset_gain=args.offset_gain,
+        settle_m=max(0.0, args.settle),
         speed=args.speed,
         max_speed=args.max_speed,
         max_omega=args.max_omega,
