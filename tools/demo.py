@@ -155,7 +155,7 @@ class Demo:
             # docs/mission.md); else the mission places the robot that far behind where it is (a fixed
             # 0.1 m, measured on the plain world at corridor speed, stopped it 5-7 cm short of each node,
             # where it creeps up to the end wall).
-            "mission": {"map": str(self.map_dir), "switch_lag_s": 0.27},
+            "mission": {"map": str(self.map_dir), "switch_lag_s": 0.84},
             "recorder": {"out": str(self.recording)},
         }
         if self.topo.floor:
