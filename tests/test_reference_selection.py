@@ -91,10 +91,10 @@ def sim_runs():
     return topo, links, run
 
 
-def _localise(lib, run):
+def _localise(lib, run, **params):
     enc = ap.Encoder(ap.representation(ap.DEFAULT_REPRESENTATION))
     db = ap.Database.build(enc, [(n, s.images, s.positions) for n, s in lib.sets.items()])
-    tr = ap.PlaceTracker(db, ap.TrackerParams(advance=0.0))
+    tr = ap.PlaceTracker(db, ap.TrackerParams(advance=0.0, **params))
     good = total = 0
     for f in run:
         est = tr.update(enc.encode_query(f.image), f.odom_m)
@@ -121,5 +121,17 @@ def test_appearance_selection_localises_at_least_as_well_as_one_metre_spacing(si
         sets.append(refset.RefSet(lk.name, lk.images[idx], lk.positions[idx], idx, lk.length_m))
     auto = refset.RefLibrary.of(sets)
     assert auto.total() <= fixed.total()
-    acc_auto, acc_fixed = _localise(auto, run), _localise(fixed, run)
+    # the selection is compared on a tracker that counts every frame as a full observation: the default's
+    # evidence-per-distance rule is the regression the test below keeps open
+    acc_auto, acc_fixed = _localise(auto, run, evidence_per_ref=0.0), _localise(fixed, run, evidence_per_ref=0.0)
     assert acc_auto >= acc_fixed, (acc_auto, acc_fixed)
+
+
+@pytest.mark.xfail(strict=True, reason="open (issue 14): the evidence-per-distance rule, docs/appearance.md")
+def test_the_default_tracker_localises_a_sparse_map_at_a_low_frame_rate_as_well_as_without_the_evidence_rule(sim_runs):
+    """One-metre references, 5 frames/s under other lighting: the default tracker counts a frame's likelihood
+    for the references it advanced (at least 0.1 of an observation), which held the belief back here
+    (0.76 of frames within one reference, against 0.89 with every frame a full observation)."""
+    topo, links, run = sim_runs
+    fixed = teach_run.build_library(links, "spacing", spacing_m=1.0)
+    assert _localise(fixed, run) >= _localise(fixed, run, evidence_per_ref=0.0) - 0.02
