@@ -162,6 +162,9 @@ class VPParams:
     # floor edges that put the walls closer together than this are no corridor's (a door's edge and a wall's,
     # a corner): with the camera's height known, their crossings give the width
     min_corridor_m: float = 0.8
+    # ... and a floor edge further from the camera than this is no corridor's either (a line near the horizon:
+    # a wall's line at about the camera's height); bounds the search for a floor edge in pieces (_floor_edges)
+    max_corridor_m: float = 4.0
 
 
 DEFAULT_PARAMS = VPParams()
@@ -954,10 +957,12 @@ def _floor_edges(
     ``vp_kernels.floor_edges``."""
     hgt = p.cam_height if p.cam_height is not None else 1.0
     ratio = hgt / max(hgt - p.skirting_max_m, 1e-3)
+    # a floor line D metres to the side has |dx / dy| = D cos(pitch) / h from the VP
+    max_cot = p.max_corridor_m * math.cos(math.radians(p.pitch_deg or 0.0)) / hgt
     xs, ys, ex, ey, mg = pixels if pixels is not None else _NO_PIXELS
     found, angle, *points = vp_kernels.floor_edges(
         v0, v1, mx, my, st, use, ratio, share, inner_share, math.radians(group_deg),
-        xs, ys, ex, ey, mg, pixels is not None, _sines(p).pixel, math.radians(0.5), 0.2,
+        xs, ys, ex, ey, mg, pixels is not None, _sines(p).pixel, math.radians(0.5), 0.2, max_cot,
     )  # fmt: skip
     out: list = [None, None]
     for side in range(2):

@@ -896,13 +896,16 @@ def guideline_angles(v0, v1, mx, my, st, use, share):
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def floor_edges(
-    v0, v1, mx, my, st, use, ratio, share, inner_share, gap, xs, ys, ex, ey, mg, has_pixels, sin_pixel, bin_rad, pshare
-):
+    v0, v1, mx, my, st, use, ratio, share, inner_share, gap, xs, ys, ex, ey, mg, has_pixels, sin_pixel, bin_rad, pshare,
+    max_cot,
+):  # fmt: skip
     """The floor-edge rule of vanishing_point._floor_edges, both sides (left, right): the lines through the
     VP below it among the segments where ``use`` (grouped by angle from the VP within ``gap``; strength
     ``st``), the outermost strong one (``share`` of the side's strongest), the lowest line within ``ratio``
     inside it (``inner_share``), and, with ``has_pixels``, the lowest line the edge pixels support in that
-    wedge (``_lowest_pixel_line``, ``pshare``), when it is lower still. Returns (found (2,), angle (2,),
+    wedge (``_lowest_pixel_line``, ``pshare``), when it is lower still; with ``has_pixels`` too, an outer line
+    that only the edge pixels support (``_outer_pixel_line``, up to ``max_cot``) outside the outermost strong
+    segment line replaces it (a floor edge cut into pieces shorter than a segment). Returns (found (2,), angle (2,),
     left points, right points): each guideline's angle from the VP and its supports (segment centres or
     edge pixels)."""
     m = len(mx)
@@ -964,23 +967,86 @@ def floor_edges(
             if sw[g] >= inner_share * top and dist[g] * ratio >= dist[outer] and dist[g] <= dist[outer]:
                 if pick < 0 or dist[g] < dist[pick]:
                     pick = g
-        line_a = mean[pick]
-        e = gstart[pick + 1] if pick + 1 < ng else n
-        pts = np.empty((e - gstart[pick], 2))
-        for q in range(gstart[pick], e):
-            pts[q - gstart[pick], 0] = mx[idx[q]]
-            pts[q - gstart[pick], 1] = my[idx[q]]
+        outer_a = mean[outer]
         if has_pixels:
-            ok, pa, ppts = _lowest_pixel_line(
-                v0, v1, xs, ys, ex, ey, mg, mean[outer], ratio, sin_pixel, bin_rad, pshare
-            )
-            if ok and abs(1.0 / math.tan(pa)) < abs(1.0 / math.tan(line_a)):
+            # the wall's floor edge may be in pieces too short to be segments (door frames, a pillar cut it):
+            # the outermost line the edge pixels support strongly, when it lies outside every strong segment
+            ok, oa = _outer_pixel_line(v0, v1, xs, ys, ex, ey, mg, side == 0, sin_pixel, bin_rad, share, max_cot)
+            if ok and abs(1.0 / math.tan(oa)) > dist[outer] * 1.02:
+                outer_a = oa
+                pick = -1
+                for g in range(ng):
+                    if sw[g] >= inner_share * top and dist[g] * ratio >= abs(1.0 / math.tan(oa)):
+                        if dist[g] <= abs(1.0 / math.tan(oa)) and (pick < 0 or dist[g] < dist[pick]):
+                            pick = g
+        line_a = mean[pick] if pick >= 0 else outer_a
+        e = (gstart[pick + 1] if pick + 1 < ng else n) if pick >= 0 else 0
+        g0 = gstart[pick] if pick >= 0 else 0
+        pts = np.empty((e - g0, 2))
+        for q in range(g0, e):
+            pts[q - g0, 0] = mx[idx[q]]
+            pts[q - g0, 1] = my[idx[q]]
+        if has_pixels:
+            ok, pa, ppts = _lowest_pixel_line(v0, v1, xs, ys, ex, ey, mg, outer_a, ratio, sin_pixel, bin_rad, pshare)
+            if ok and (pick < 0 or abs(1.0 / math.tan(pa)) < abs(1.0 / math.tan(line_a))):
                 line_a = pa
                 pts = ppts
-        found[side] = True
+        found[side] = pts.shape[0] > 0
         angle[side] = line_a
         pts_out[side] = pts
     return found, angle, pts_out[0], pts_out[1]
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _outer_pixel_line(v0, v1, xs, ys, ex, ey, mg, left, sin_tol, bin_rad, share, max_cot):
+    """The outermost line through the VP (v0, v1) below it on one side (``left``) that the edge pixels support
+    strongly: the pixels whose edge points at the VP (within ``asin(sin_tol)``) vote by gradient magnitude over
+    their angle from the VP in ``bin_rad`` bins smoothed over three; the outermost bin with ``share`` of the
+    side's best, climbed to its peak, its weighted mean angle over three bins; only lines with ``|dx / dy|``
+    at most ``max_cot`` (a floor edge no further than the widest plausible corridor). Returns (found, angle)."""
+    lo = math.pi / 2 if left else 0.0
+    nb = int((math.pi / 2) / bin_rad) + 3
+    hist = np.zeros(nb)
+    asum = np.zeros(nb)
+    s2 = sin_tol * sin_tol
+    for i in range(len(xs)):
+        dy = ys[i] - v1
+        if dy <= 2.0:
+            continue
+        dx = xs[i] - v0
+        if ((dx >= 0) if left else (dx <= 0)) or abs(dx) > max_cot * dy:
+            continue
+        gx, gy = np.float64(ex[i]), np.float64(ey[i])
+        dot = gx * dx + gy * dy
+        if dot * dot >= s2 * (gx * gx + gy * gy) * (dx * dx + dy * dy):
+            continue
+        aa = math.atan2(dy, dx)
+        b = min(max(int((aa - lo) / bin_rad) + 1, 0), nb - 1)
+        hist[b] += mg[i]
+        asum[b] += mg[i] * aa
+    sm = np.empty(nb)
+    for b in range(nb):
+        sm[b] = hist[b] + (hist[b - 1] if b > 0 else 0.0) + (hist[b + 1] if b + 1 < nb else 0.0)
+    best = sm.max()
+    if not best > 0:
+        return False, 0.0
+    # outermost: nearest the horizon, the largest angle on the left (towards pi), the smallest on the right
+    j = -1
+    for b in range(nb):
+        if sm[b] >= share * best:
+            if left or j < 0:
+                j = b
+    step = -1 if left else 1
+    while 0 <= j + step < nb and sm[j + step] > sm[j]:
+        j += step
+    wsum = 0.0
+    sa = 0.0
+    for b in range(max(j - 1, 0), min(j + 1, nb - 1) + 1):
+        wsum += hist[b]
+        sa += asum[b]
+    if not wsum > 0:
+        return False, 0.0
+    return True, sa / wsum
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1112,7 +1178,7 @@ def compile_all() -> None:
     for has_pixels in (True, False):
         floor_edges(
             1.0, 0.0, f8, f8, f8, np.ones(8, np.bool_), 1.4, 0.2, 0.05, 0.02, i4, i4, f4, f4, i4.astype(np.uint8),
-            has_pixels, 0.07, 0.01, 0.2,
+            has_pixels, 0.07, 0.01, 0.2, 4.0,
         )  # fmt: skip
 
 

@@ -146,6 +146,21 @@ def crossing_errors(fl, cam, ren, name, s, lateral):
     return np.array(r.crossings) - truth
 
 
+def test_a_floor_edge_in_pieces_outside_a_tile_seam_is_the_guideline():
+    """The office of `vnav bench mission`'s tour 19 (look seed 890274, realistic): in corridor A the right wall
+    has a light board (grey 0.88, on a wall of 0.89) over a floor of 0.36; its floor edge is a strong step, but
+    the right doors' frames and the board's reflection cut it into pieces shorter than a segment, so the only
+    strong segment on that side was a tile seam half a metre inside it (15-30 px at 192x144: 35 cm of offset
+    along the whole corridor, at a sigma of 1 px). The edge pixels that point at the VP find the floor edge
+    outside it. (The left guideline is its dark board's top, 6-7 px out: that board's floor edge has no step.)"""
+    features, settings = world_level("realistic", 890274)
+    fl = default_floor(seed=890274, features=features)
+    cam = cm.CameraModel().with_size(192, 144)
+    ren = Renderer(fl, cam, settings)
+    right = [crossing_errors(fl, cam, ren, "A", s, 0.3)[1] for s in (3.0, 5.0, 8.0)]
+    assert np.abs(right).max() < 2.0, np.round(right, 1)
+
+
 @pytest.mark.xfail(strict=True, reason="open (issue 13): a light board on a polished floor, docs/vanishing-point.md")
 def test_a_light_skirting_s_reflection_in_a_polished_floor_is_not_the_floor_edge():
     """A light board (0.18 m, grey 0.92) over a floor of 0.36 that mirrors it, six poses along corridor A at
