@@ -118,6 +118,11 @@ class ControlParams:
     # the next corridor (0: no width check).
     width_frames: int = 15
     width_rate: float = 0.002
+    # Guidelines implying a width off the corridor's by more than this share are not its two floor edges
+    # (a side opening's or a door's floor line: the robot cannot be that far off centre without one wall
+    # line moving out as the other moves in): the frame gives the axis only, so a run of them can neither
+    # pull the offset nor relock the track onto their offset (measured: 1 tour in 20 drove into a wall so)
+    width_reject: float = 0.35
     near_end_gate_scale: float = 0.5  # near a corridor's end the gates are this much tighter (no relock) ...
     near_end_lateral_gain: float = 0.0  # ... and delta_x's weight there is this share of the usual: the
     # guideline on the side that opens into the next corridor, or meets the end wall, is pulled off by
@@ -291,6 +296,10 @@ class CorridorTrack:
         only; the offset is dead-reckoned. ``sigma`` (pixels) weights the frame's delta_x, and so does the
         width its guidelines' ``crossings`` (left, right, relative to x_v) imply."""
         p = self.p
+        if delta_x is not None and crossings is not None and self.width is not None and p.width_reject > 0:
+            w = self.implied_width(x_v, crossings)
+            if math.isfinite(w) and abs(w - self.width) > p.width_reject * self.width:
+                delta_x, crossings = None, None  # not the corridor's floor edges: the axis only
         r = self.lateral_var(sigma) + self._width_var(x_v, crossings if delta_x is not None else None, not strict)
         self.advance(distance, heading)
         axis, off = self.measure(heading, x_v, 0.0 if delta_x is None else delta_x)

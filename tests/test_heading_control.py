@@ -425,3 +425,30 @@ def test_a_guideline_off_for_metres_moves_the_offset_less_when_the_two_disagree_
     assert checked.width == pytest.approx(2.0, abs=0.05)
     assert abs(unchecked.offset) > 0.08  # delta_x alone: 4 px, some 14 cm, mostly believed
     assert abs(checked.offset) < 0.7 * abs(unchecked.offset)  # (the rest: it has nothing better to go on)
+
+
+def test_a_run_of_guidelines_implying_a_far_wider_corridor_neither_pulls_nor_relocks_the_offset():
+    """A side opening's floor line taken as the left guideline for seconds (the two imply a corridor twice as
+    wide): consistent among themselves, such frames once relocked the track onto their offset and the servo
+    steered the robot into the right wall; now they give the axis only, and the offset stays."""
+
+    def crossings(left_off_px=0.0):
+        xv = cm.x_v(CAM, 0.0)
+        return cm.row0_crossing(CAM, 0.0, 0.0, 1.0) - xv + left_off_px, cm.row0_crossing(CAM, 0.0, 0.0, -1.0) - xv
+
+    def offset_after(**params):
+        tr = HeadingController(ControlParams(**params)).track
+        s = 0.0
+        for _ in range(40):  # centred, both guidelines right: the width is learnt (2 m)
+            s += 0.03
+            cr = crossings()
+            tr.offer(s, 0.0, 0.0, (cr[0] + cr[1]) / 2, sigma=0.5, crossings=cr)
+        cr = crossings(left_off_px=-50.0)  # the left guideline far out, for 90 frames
+        for _ in range(90):
+            s += 0.03
+            tr.offer(s, 0.0, 0.0, (cr[0] + cr[1]) / 2, sigma=0.5, crossings=cr)
+        return tr
+
+    kept, taken = offset_after(), offset_after(width_reject=0.0)
+    assert abs(taken.offset) > 0.3  # without the rule the wrong offset is believed (relocked onto)
+    assert abs(kept.offset) < 0.02 and kept.width == pytest.approx(2.0, abs=0.05)
