@@ -69,6 +69,7 @@ class DevSet:
     truth: list  # per query: (link, index) or None (not on a link: not scored)
     tol: int
     start: bool = True  # the run starts at the first reference of the first link
+    turn: list | None = None  # per query: heading change since the previous one, rad (None: not known)
 
 
 def nordland(data: Path) -> DevSet:
@@ -102,12 +103,13 @@ def sim_run(name: str, light: dict, links, seed: int = 1, topo=None) -> DevSet:
     from vnav.common.world import default_floor
 
     pos = {n: p for n, _, p in links}
-    imgs, odom, truth = [], [], []
+    imgs, odom, truth, turn = [], [], [], []
     for f in teach_run.render_route_run(topo, default_floor(), RenderSettings(**light), seed=seed, wobble_m=0.1):
         imgs.append(f.image)
         odom.append(f.odom_m)
+        turn.append(f.turn_rad)
         truth.append((f.link, int(np.argmin(np.abs(pos[f.link] - f.s)))) if f.link else None)
-    return DevSet(name, links, np.stack(imgs), odom, truth, 1)
+    return DevSet(name, links, np.stack(imgs), odom, truth, 1, turn=turn)
 
 
 def track(ds: DevSet, rep: ap.Representation, params: ap.TrackerParams, start: bool | None = None):
@@ -119,8 +121,9 @@ def track(ds: DevSet, rep: ap.Representation, params: ap.TrackerParams, start: b
     if ds.start if start is None else start:
         tr.start_at(0)
     out = []
-    for q, o, b in zip(qd, ds.odom, ap.blank_images(ds.queries), strict=True):
-        e = tr.update(q, o, bool(b))
+    turn = ds.turn if ds.turn is not None else [0.0] * len(ds.odom)
+    for q, o, b, t in zip(qd, ds.odom, ap.blank_images(ds.queries), turn, strict=True):
+        e = tr.update(q, o, bool(b), t)
         out.append((e.link, e.index, e.confidence, e.mass))
     return out
 
@@ -150,7 +153,8 @@ ABLATIONS = {
     "blank rule off": (dict(blank_rule=False), None),
     "adaptive window off (fixed 24 ahead)": (dict(window_growth=0.0), None),
     "alias rule off (look-alikes count as evidence)": (dict(alias_rule=False), None),
-    "evidence per distance off (every frame in full)": (dict(evidence_per_ref=0.0), None),
+    "evidence per distance off (every frame in full)": (dict(evidence_m=0.0), None),
+    "turns not counted as new views (distance only)": (dict(evidence_rad=0.0), None),
     "handover off (a next link's start via the global search)": (dict(handover=False), None),
 }
 
@@ -333,7 +337,7 @@ def experiences(topo) -> dict:
         tracker.start_at(0)
         errs, own_errs, within1, exact, chose = [], [], [], [], {}
         for f in third:
-            e = tracker.update(enc.encode_query(f.image), f.odom_m, bool(ap.blank_images(f.image[None])[0]))
+            e = tracker.update(enc.encode_query(f.image), f.odom_m, bool(ap.blank_images(f.image[None])[0]), f.turn_rad)
             if not f.link:
                 continue
             x = tracker.chosen[3].get(e.link, tracker.chosen[0])

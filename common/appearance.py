@@ -532,11 +532,19 @@ class TrackerParams:
     blank_rule: bool = True  # featureless references are no evidence (off: matched like any other)
     alias_rule: bool = True  # the believed place's look-alikes elsewhere are no evidence against it
     handover: bool = True  # at a link's end, a distinctive next link's start is tracked on at once
-    # With odometry, a frame's likelihood counts for the references it advanced (``evidence_per_ref`` of
-    # travel is one full observation), at least ``evidence_min``: frames 3 cm apart see the same view, so
-    # their evidence is not independent, and counted in full a look-alike that fits a little better for a
-    # metre pinned the belief against odometry (issue 14). 0: every frame a full observation.
-    evidence_per_ref: float = 1.0
+    # With odometry, a frame's likelihood counts for the distance it advanced: ``evidence_m`` of travel is
+    # one full observation, a frame that moved less counts that share of one, at least ``evidence_min``.
+    # Frames 3 cm apart see the same view under the same light, so their evidence is not independent, and
+    # counted in full a look-alike that fits a little better for a metre pinned the belief against odometry
+    # (issue 14). The unit is the distance over which the view changes, not the map's reference spacing
+    # (a sparse map would make every frame count as little as a stationary one): a thumbnail's pixel is
+    # ~1 degree (60 degrees over 64 columns), and the walls 2-3 m ahead that fill most of it, 1 m to the
+    # side, move by one after 0.1-0.2 m of travel (``dz = pixel (X^2 + Z^2) / X``). 0: every frame in full.
+    evidence_m: float = 0.2
+    # A turn moves the whole view by a pixel per ``evidence_rad`` (one thumbnail pixel's angle): a frame
+    # turned that far is a new view too, whatever the distance (turning in place at a node, where the
+    # handover to the next link needs the evidence of the frames that turn onto it).
+    evidence_rad: float = math.radians(60.0 / 64.0)
     evidence_min: float = 0.1
 
 
@@ -700,14 +708,17 @@ class PlaceTracker:
         return out_lo, out
 
     # -- update -------------------------------------------------------------------------------
-    def update(self, query: np.ndarray, odom_m: float | None = None, blank: bool = False) -> Estimate:
-        """One frame: ``query`` is its descriptor, ``odom_m`` the distance travelled since the last frame;
-        ``blank``: the frame is featureless (``blank_images``), no evidence: the motion prior alone."""
+    def update(
+        self, query: np.ndarray, odom_m: float | None = None, blank: bool = False, turn_rad: float = 0.0
+    ) -> Estimate:
+        """One frame: ``query`` is its descriptor, ``odom_m`` the distance travelled since the last frame and
+        ``turn_rad`` the heading change (odometry); ``blank``: the frame is featureless (``blank_images``),
+        no evidence: the motion prior alone."""
         self.frames += 1
         self._blank_query = blank and self.p.blank_rule
         if self.lost:
             return self._global(query, odom_m)
-        return self._track(query, odom_m)
+        return self._track(query, odom_m, turn_rad)
 
     def _likelihood(self, z: np.ndarray, rows: slice | None = None, weight: float = 1.0) -> np.ndarray:
         if self._blank_query:
@@ -742,13 +753,15 @@ class PlaceTracker:
             self.belief = post[self.lo : hi_w] / post[self.lo : hi_w].sum()
         return self._estimate(best, d[best], z[best], mass, state, None, d)
 
-    def _track(self, query: np.ndarray, odom_m: float | None) -> Estimate:
+    def _track(self, query: np.ndarray, odom_m: float | None, turn_rad: float = 0.0) -> Estimate:
         db = self.db
         peak = np.array([self.lo + int(np.argmax(self.belief))])
         advance = abs(float(self._shift(peak, odom_m)[0]))  # this frame's expected advance, references
         weight = 1.0
-        if odom_m is not None and self.p.evidence_per_ref > 0:
-            weight = float(np.clip(advance / self.p.evidence_per_ref, self.p.evidence_min, 1.0))
+        if odom_m is not None and self.p.evidence_m > 0:
+            moved = abs(odom_m) / self.p.evidence_m
+            turned = abs(turn_rad) / self.p.evidence_rad if self.p.evidence_rad > 0 else 0.0
+            weight = float(np.clip(max(moved, turned), self.p.evidence_min, 1.0))
         plo, pred = self._predict(self.lo, self.belief, odom_m)
         a, b = int(db.first[self.lo]), int(db.last[self.lo]) + 1
         # The window: the predicted belief's support, a margin ahead and a small one behind.

@@ -166,8 +166,10 @@ class ExperienceTracker:
         for _, _, tr, _ in self.layers:
             tr.start_at(row)
 
-    def update(self, query: np.ndarray, odom_m: float | None = None, blank: bool = False) -> Estimate:
-        ests = [tr.update(query, odom_m, blank) for _, _, tr, _ in self.layers]
+    def update(
+        self, query: np.ndarray, odom_m: float | None = None, blank: bool = False, turn_rad: float = 0.0
+    ) -> Estimate:
+        ests = [tr.update(query, odom_m, blank, turn_rad) for _, _, tr, _ in self.layers]
         if len(ests) == 1:
             return ests[0]
         z = np.array([self.LOST_Z if e.state == "lost" else e.z for e in ests])
@@ -200,8 +202,9 @@ class ExperienceTracker:
 class PlaceMatcher:
     """The matcher process's step: a thumbnail and the odometry distance in, a place estimate out.
 
-    ``odometry(distance)`` may be called from a bus thread (it only stores a float); ``step`` runs in
-    the process's loop and feeds the tracker the distance travelled since the previous frame."""
+    ``odometry(distance, theta)`` may be called from a bus thread (it only stores floats); ``step`` runs
+    in the process's loop and feeds the tracker the distance travelled and the turn since the previous
+    frame."""
 
     def __init__(
         self,
@@ -239,6 +242,8 @@ class PlaceMatcher:
         self.distance: float | None = None  # the newest odometry path length (None: no odometry)
         self.expects_odometry = False  # the process subscribes base/odom: until it comes, nothing moved
         self._last_distance: float | None = None
+        self.theta: float | None = None  # the newest odometry heading, unwrapped (None: not given)
+        self._last_theta: float | None = None
 
     def describe(self) -> str:
         return (
@@ -250,8 +255,8 @@ class PlaceMatcher:
         names = ", ".join(self.unmapped[:8]) + (" ..." if len(self.unmapped) > 8 else "")
         return f"partial map: no references for link(s) {names} (driven on odometry and the VP alone)"
 
-    def odometry(self, distance: float) -> None:
-        self.distance = distance
+    def odometry(self, distance: float, theta: float | None = None) -> None:
+        self.distance, self.theta = distance, theta
 
     def step(self, image: np.ndarray) -> Estimate:
         dist = self.distance
@@ -262,9 +267,13 @@ class PlaceMatcher:
         else:  # the first odometry reading is where the robot stood: nothing moved yet
             moved = max(0.0, dist - (dist if self._last_distance is None else self._last_distance))
         self._last_distance = dist
+        theta, turned = self.theta, 0.0
+        if theta is not None and self._last_theta is not None:
+            turned = theta - self._last_theta  # unwrapped: a difference is the turn
+        self._last_theta = theta
         query = self.encoder.encode_query(image)
         blank = bool(blank_images(image[None])[0])
-        est = self.experiences.update(query, moved, blank)
+        est = self.experiences.update(query, moved, blank, turned)
         db = self.experiences.chosen[1]
         if self.profile and est.state != "lost":
             est.profile = [float(v) for v in db.profile(query, int(db.link_of[est.row]), PROFILE_MAX)]

@@ -201,6 +201,7 @@ class RunFrame:
     link: str
     s: float  # metres from the link's start (truth)
     odom_m: float  # distance the odometry reports since the previous frame
+    turn_rad: float = 0.0  # heading change odometry reports since the previous frame
 
 
 def render_route_run(
@@ -251,7 +252,7 @@ def render_route_run(
         x, y, th0 = along_link(floor, corridor, s0, s1, length)
         n = max(1, int(abs(leg.action.angle) / turn_rate * fps))
         for i in range(1, n + 1):
-            yield RunFrame(shot(x, y, th0 + leg.action.angle * i / n), "", 0.0, 0.0)
+            yield RunFrame(shot(x, y, th0 + leg.action.angle * i / n), "", 0.0, 0.0, leg.action.angle / n)
 
 
 # ---------------------------------------------------------------------------------------------

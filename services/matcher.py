@@ -46,7 +46,7 @@ def run(args) -> int:
         thumbs = node.latest(topics.CAMERA_THUMB)
         if not args.no_odom:
             matcher.expects_odometry = True  # until base/odom comes, the robot is at rest (issue 14)
-            node.subscribe(topics.ODOM, lambda odom: matcher.odometry(odom.distance))
+            node.subscribe(topics.ODOM, lambda odom: matcher.odometry(odom.distance, odom.theta))
         pub = node.publisher(topics.PLACE)
         views, views_note = node_view_matcher(Path(args.map) if args.map else default_map(), matcher.topo)
         node.log.info("%s", views_note)  # issue 14: the nodes' own views, or why there are none

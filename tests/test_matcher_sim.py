@@ -48,7 +48,7 @@ def test_repeat_run_under_other_lighting_stays_within_one_reference(office):
     good = total = 0
     misses = []
     for k, f in enumerate(teach_run.render_route_run(topo, default_floor(), REPEAT_LIGHT, seed=1, wobble_m=0.1)):
-        est = tracker.update(enc.encode_query(f.image), f.odom_m)
+        est = tracker.update(enc.encode_query(f.image), f.odom_m, turn_rad=f.turn_rad)
         if not f.link:  # turning in place at a node: on no link
             continue
         total += 1

@@ -97,7 +97,7 @@ def _localise(lib, run, **params):
     tr = ap.PlaceTracker(db, ap.TrackerParams(advance=0.0, **params))
     good = total = 0
     for f in run:
-        est = tr.update(enc.encode_query(f.image), f.odom_m)
+        est = tr.update(enc.encode_query(f.image), f.odom_m, turn_rad=f.turn_rad)
         if f.link:
             true = int(np.argmin(np.abs(lib.sets[f.link].positions - f.s)))
             good += est.link == f.link and abs(est.index - true) <= 1
@@ -123,15 +123,16 @@ def test_appearance_selection_localises_at_least_as_well_as_one_metre_spacing(si
     assert auto.total() <= fixed.total()
     # the selection is compared on a tracker that counts every frame as a full observation: the default's
     # evidence-per-distance rule is the regression the test below keeps open
-    acc_auto, acc_fixed = _localise(auto, run, evidence_per_ref=0.0), _localise(fixed, run, evidence_per_ref=0.0)
+    acc_auto, acc_fixed = _localise(auto, run, evidence_m=0.0), _localise(fixed, run, evidence_m=0.0)
     assert acc_auto >= acc_fixed, (acc_auto, acc_fixed)
 
 
-@pytest.mark.xfail(strict=True, reason="open (issue 14): the evidence-per-distance rule, docs/appearance.md")
 def test_the_default_tracker_localises_a_sparse_map_at_a_low_frame_rate_as_well_as_without_the_evidence_rule(sim_runs):
     """One-metre references, 5 frames/s under other lighting: the default tracker counts a frame's likelihood
-    for the references it advanced (at least 0.1 of an observation), which held the belief back here
-    (0.76 of frames within one reference, against 0.89 with every frame a full observation)."""
+    for the distance it moved and the angle it turned (common/appearance.py's ``evidence_m``,
+    ``evidence_rad``). Counted in the map's reference spacing instead, every frame here was worth the floor's
+    0.1 of an observation, the turns at the nodes too, and the tracker held on to the last link past the
+    turn (0.76-0.83 of frames within one reference, against 0.89 with every frame a full observation)."""
     topo, links, run = sim_runs
     fixed = teach_run.build_library(links, "spacing", spacing_m=1.0)
-    assert _localise(fixed, run) >= _localise(fixed, run, evidence_per_ref=0.0) - 0.02
+    assert _localise(fixed, run) >= _localise(fixed, run, evidence_m=0.0) - 0.02
