@@ -532,19 +532,17 @@ class TrackerParams:
     blank_rule: bool = True  # featureless references are no evidence (off: matched like any other)
     alias_rule: bool = True  # the believed place's look-alikes elsewhere are no evidence against it
     handover: bool = True  # at a link's end, a distinctive next link's start is tracked on at once
-    # With odometry, a frame's likelihood counts for the distance it advanced: ``evidence_m`` of travel is
-    # one full observation, a frame that moved less counts that share of one, at least ``evidence_min``.
-    # Frames 3 cm apart see the same view under the same light, so their evidence is not independent, and
-    # counted in full a look-alike that fits a little better for a metre pinned the belief against odometry
-    # (issue 14). The unit is the distance over which the view changes, not the map's reference spacing
-    # (a sparse map would make every frame count as little as a stationary one): a thumbnail's pixel is
-    # ~1 degree (60 degrees over 64 columns), and the walls 2-3 m ahead that fill most of it, 1 m to the
-    # side, move by one after 0.1-0.2 m of travel (``dz = pixel (X^2 + Z^2) / X``). 0: every frame in full.
-    evidence_m: float = 0.2
-    # A turn moves the whole view by a pixel per ``evidence_rad`` (one thumbnail pixel's angle): a frame
-    # turned that far is a new view too, whatever the distance (turning in place at a node, where the
-    # handover to the next link needs the evidence of the frames that turn onto it).
-    evidence_rad: float = math.radians(60.0 / 64.0)
+    # With odometry, a frame's likelihood counts for how far the view moved since the last frame: a frame
+    # that moved ``evidence_m`` or turned ``evidence_rad`` is one full observation, one that moved less that
+    # share of one, at least ``evidence_min``. Frames 3 cm apart see the same view under the same light, so
+    # their errors are not independent, and counted in full a look-alike that fits a little better for a
+    # metre pinned the belief against odometry (issue 14). The unit is the descriptor's resolution, not the
+    # map's reference spacing (a sparse map made every frame count as little as a stationary one, the turns
+    # at nodes too): the local normalisation's scale, 2 cells of 32 over 60 degrees, is 3.75 degrees
+    # (0.065 rad), which the walls 2 m ahead and 1 m to the side sweep after ``dz = angle (X^2 + Z^2) / X``,
+    # 0.33 m of travel. 0: every frame in full.
+    evidence_m: float = 0.3
+    evidence_rad: float = 0.065
     evidence_min: float = 0.1
 
 
