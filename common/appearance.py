@@ -536,13 +536,17 @@ class TrackerParams:
     # that moved ``evidence_m`` or turned ``evidence_rad`` is one full observation, one that moved less that
     # share of one, at least ``evidence_min``. Frames 3 cm apart see the same view under the same light, so
     # their errors are not independent, and counted in full a look-alike that fits a little better for a
-    # metre pinned the belief against odometry (issue 14). The unit is the descriptor's resolution, not the
-    # map's reference spacing (a sparse map made every frame count as little as a stationary one, the turns
-    # at nodes too): the local normalisation's scale, 2 cells of 32 over 60 degrees, is 3.75 degrees
-    # (0.065 rad), which the walls 2 m ahead and 1 m to the side sweep after ``dz = angle (X^2 + Z^2) / X``,
-    # 0.33 m of travel. 0: every frame in full.
+    # metre pinned the belief against odometry (issue 14). The units are what makes a view new to the
+    # descriptor, not the map's reference spacing (a sparse map made every frame count as little as a
+    # stationary one, and the turns at nodes too, whose frames hand the belief over to the next link).
+    # Travel: the local normalisation's scale, 2 cells of 32 over 60 degrees, is 3.75 degrees, which the
+    # walls 2 m ahead and 1 m to the side sweep after ``dz = angle (X^2 + Z^2) / X``, 0.33 m. Turn: the
+    # matcher searches horizontal shifts of +-0.1 of the width (+-6 degrees), so a turn within that span
+    # matches the same references at another shift; a view turned by the whole span (0.21 rad) is new.
+    # (Measured, a turn unit of 0.065 rad counted a servoed robot's weave as new views and delayed one
+    # handover by 2.4 m.) 0: every frame in full.
     evidence_m: float = 0.3
-    evidence_rad: float = 0.065
+    evidence_rad: float = 0.21
     evidence_min: float = 0.1
 
 
