@@ -547,7 +547,25 @@ class TrackerParams:
     # handover by 2.4 m.) 0: every frame in full.
     evidence_m: float = 0.3
     evidence_rad: float = 0.21
+    exact_advance: bool = True  # the motion prior's kernel keeps odometry's advance (``_advance_kernel``)
     evidence_min: float = 0.1
+
+
+def _advance_kernel(offsets: np.ndarray, shift: np.ndarray, spread: float, exact: bool = True) -> np.ndarray:
+    """(len(shift), len(offsets)) weights over integer offsets for rows advancing by ``shift`` (fractional
+    references) with std ``spread``. ``exact``: the advance is split between the two integers around it,
+    then spread by a discrete Gaussian centred on each, so the kernel's mean is the advance itself; a
+    Gaussian sampled at the integers around a fraction instead rounds it towards the nearer one, which for
+    dense frames (0.03 reference a frame, spread 0.3) moved the belief at a tenth of odometry's rate."""
+    if not exact:
+        w = np.exp(-0.5 * ((offsets[None, :] - shift[:, None]) / spread) ** 2)
+        return w / w.sum(1, keepdims=True)
+    base = np.floor(shift)
+    frac = (shift - base)[:, None]
+    g0 = np.exp(-0.5 * ((offsets[None, :] - base[:, None]) / spread) ** 2)
+    g1 = np.exp(-0.5 * ((offsets[None, :] - base[:, None] - 1.0) / spread) ** 2)
+    w = (1.0 - frac) * g0 / g0.sum(1, keepdims=True) + frac * g1 / g1.sum(1, keepdims=True)
+    return w
 
 
 @dataclass
@@ -683,8 +701,7 @@ class PlaceTracker:
         if n == len(self.db) and n > 4096 and np.all(shift == shift[0]):
             # The global search over a large map, one kernel for all: shift whole arrays (mass at a
             # link's end flows on into the next link in route order, which is where the robot goes next).
-            w = np.exp(-0.5 * ((offsets - shift[0]) / spread) ** 2)
-            w /= w.sum()
+            w = _advance_kernel(offsets, shift[:1], spread, self.p.exact_advance)[0]
             out = np.zeros(n)
             for wk, k in zip(w, offsets, strict=True):
                 if k >= 0:
@@ -698,11 +715,9 @@ class PlaceTracker:
         out_lo = int(max(int(first.min()), lo - reach))
         out_hi = int(min(int(last.max()) + 1, lo + n + reach))
         if np.all(shift == shift[0]):  # one kernel for all rows: cheap
-            w = np.exp(-0.5 * ((offsets - shift[0]) / spread) ** 2)
-            w = np.broadcast_to(w / w.sum(), (n, len(offsets)))
+            w = np.broadcast_to(_advance_kernel(offsets, shift[:1], spread, self.p.exact_advance), (n, len(offsets)))
         else:
-            w = np.exp(-0.5 * ((offsets[None, :] - shift[:, None]) / spread) ** 2)
-            w /= w.sum(1, keepdims=True)
+            w = _advance_kernel(offsets, shift, spread, self.p.exact_advance)
         out = np.zeros(out_hi - out_lo)
         for j, k in enumerate(offsets):
             tgt = np.clip(rows + k, first, last) - out_lo

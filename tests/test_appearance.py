@@ -126,6 +126,25 @@ def _db(route, links=(("L", 0, 600),)):
     return enc, db
 
 
+def test_the_motion_prior_moves_the_belief_as_far_as_odometry_says_with_dense_frames(route):
+    """References 0.5 m apart, frames 1.5 cm apart (0.03 reference each): after 200 frames, 3 m of
+    odometry, the predicted belief's mean has moved 6 references. A Gaussian sampled at the integers around
+    each frame's fractional advance rounded it towards the nearer one: the belief moved at a tenth of that
+    rate, and the tracker named each reference late (docs/mission.md's switch lag)."""
+    enc, db = _db(route, (("A", 0, 60),))
+
+    def moved(**params):
+        tr = ap.PlaceTracker(db, ap.TrackerParams(**params))
+        lo, belief = 0, np.zeros(60)
+        belief[10] = 1.0
+        for _ in range(200):
+            lo, belief = tr._predict(lo, belief, 0.015)
+        return float(np.sum((lo + np.arange(len(belief))) * belief)) - 10.0
+
+    assert moved() == pytest.approx(6.0, abs=0.05)
+    assert moved(exact_advance=False) < 1.5, moved(exact_advance=False)
+
+
 def test_prediction_conserves_mass_and_stays_in_its_link(route):
     enc, db = _db(route, (("A", 0, 20), ("B", 20, 40)))
     tr = ap.PlaceTracker(db, ap.TrackerParams(advance=2.0))

@@ -150,12 +150,12 @@ class Demo:
             # on odometry there.
             "servo": {"blind_distance": 3.5},
             "matcher": {"map": str(self.map_dir)},
-            # The matcher names the next reference about 0.27 s (4 frames) after the robot crossed the two
-            # cells' boundary, whatever the speed (realistic world, median over tours, leave-one-out:
+            # The matcher names the next reference about 0.49 s (7 frames) after the robot crossed the two
+            # cells' boundary, whatever the speed (realistic world, median over 20 tours, leave-one-out:
             # docs/mission.md); else the mission places the robot that far behind where it is (a fixed
             # 0.1 m, measured on the plain world at corridor speed, stopped it 5-7 cm short of each node,
-            # where it creeps up to the end wall).
-            "mission": {"map": str(self.map_dir), "switch_lag_s": 0.84},
+            # where it creeps up to the end wall). It depends on the tracker: measure it again when that changes.
+            "mission": {"map": str(self.map_dir), "switch_lag_s": 0.49},
             "recorder": {"out": str(self.recording)},
         }
         if self.topo.floor:
