@@ -1,9 +1,10 @@
 """``vnav run matcher``: where the robot is along its route, by appearance.
 
 In: ``camera/thumb`` (Image; latest only, so it can run on a workstation over a wireless link) and
-``base/odom`` (Odometry, optional: the distance travelled drives the tracker's motion prior). Out:
-``place`` (PlaceEstimate, one per thumbnail processed) and, on a map with node views, ``place/node``
-(NodeView: the thumbnail against every node's stored views, ``common/node_views.py``). Serves its map
+``base/odom`` (Odometry, optional: the distance travelled drives the tracker's motion prior; the distance
+and the turn weigh each frame's evidence). Out: ``place`` (PlaceEstimate, one per thumbnail processed)
+and, on a map with node views, ``place/node`` (NodeView: the thumbnail against every node's stored views,
+``common/node_views.py``). Serves its map
 (``--map FOLDER``: ``map.json`` and ``refs/``) on queryables: ``map/topology`` (the flattened map
 document, JSON), ``map/refs`` (the reference index, JSON), ``map/refs/<set>`` (JSON: name, count,
 positions in metres, length, selection, image size) and ``map/refs/<set>/images`` (the set's ``.npz``
