@@ -714,11 +714,31 @@ def vp_from_segments(segs: np.ndarray, w: int, h: int, p: VPParams = DEFAULT_PAR
     wide = _pointing_at(v0, v1, mx, my, ux, uy, 3 * p.angle_tol_deg)
     r.left, r.right = _floor_edges(v0, v1, mx, my, st, wide, p, pixels)
     if r.support < p.min_segments and (r.left is None or r.right is None):
-        return r  # too_few_points: a few lines on one side meet anywhere on the horizon
+        if not (known and _one_wall(r, v0, v1, mx[inl], my[inl], p)):
+            return r  # too_few_points: a few lines of different things meet anywhere on the horizon
     r = _check(r, w, h, p, spread)
     if r.valid and known and _horizon_sine(*lines_vp, vert, w, h, p.focal_share * w) > q.horizon_known:
         r.valid, r.reason = False, "off_horizon"  # the refinement left the horizon: lines of something else
     return r
+
+
+def _one_wall(r: VPResult, v0: float, v1: float, xs: np.ndarray, ys: np.ndarray, p: VPParams) -> bool:
+    """Whether the few supporting lines (centres ``xs, ys``) of a VP with one guideline are lines of that
+    guideline's wall below the camera, the one structure a known horizon lets a VP rest on: its floor edge
+    and the wall's lines between it and the horizon (a wall line at height ``z`` images as a floor line at
+    ``D h / (h - z)``: flatter than the floor edge, on its side). The horizon, a measurement of its own,
+    fixes x_v where such near-parallel lines cross it, and the propagated sigma says how well (the horizon's
+    sigma over the tangent of their angle). Lines of different things (a line above the horizon, one on the
+    other side, one steeper than the floor edge: a near-vertical edge) meet somewhere on the horizon only by
+    the coincidence that the horizon-bound search selects for."""
+    g = r.right if r.left is None else r.left
+    if g is None or (r.left is not None and r.right is not None):
+        return False
+    a, b, _ = g.line  # the guideline's normal; its angle below the horizontal is atan(|a| / |b|)
+    steepest = math.atan2(abs(a), abs(b)) + math.radians(3 * p.angle_tol_deg)  # the floor-edge search's tolerance
+    side = xs > v0 if r.right is not None else xs < v0
+    below = ys > v1
+    return bool(np.all(side & below & (np.arctan2(ys - v1, np.abs(xs - v0)) <= steepest)))
 
 
 _NO_VERT = np.zeros(3)

@@ -470,3 +470,23 @@ def test_a_known_horizon_is_a_measurement_of_the_vp():
     x1, y1, sx1, sy1 = vp._propagated_sigma(v[0], v[1], mx, my, ux, uy, ln, inl, p, (hx, hy, hb, hvar))
     assert y_h < y1 < v[1] and sy1 < sy0
     assert abs(x1 - v[0]) < 3.0
+
+
+def test_with_a_known_horizon_the_lines_of_one_wall_fix_the_vp_and_lines_of_different_things_do_not():
+    """A known camera, three lines: one wall's floor edge and its skirting's top, 7 degrees apart as seen from
+    the VP (issue 13's corridor B: the other wall's floor edge of no contrast), cross the horizon at the
+    VP: valid, with a sigma that the horizon's uncertainty over their grazing angle makes a few pixels, and
+    no delta_x (one guideline). The same count of lines from different things meeting on the horizon (one
+    above it on the other side, one steeper than the floor edge) is no VP."""
+    cam = cm.CameraModel().with_size(192, 144)
+    p = vp.params_for_camera_model(cam)
+    hx, hy, hb, _ = vp._known_horizon(vp._known_vertical(p), 192, 144, p)
+    v = (98.0, hb / hy)
+    wall = vp.vp_from_segments(_segments_through(v, [(46.9, 85, 20), (39.8, 75, 19), (44.0, 60, 15)]), 192, 144, p)
+    assert wall.valid and wall.support == 3 and wall.left is None and wall.right is not None
+    assert 1.0 < wall.sigma < 5.0 and abs(wall.x_v - v[0]) < 2 * wall.sigma
+    vp._crossings(wall, 72.0)
+    assert not wall.has_delta_x
+    for specs in ([(46.9, 85, 20), (-100.0, 25, 20), (39.8, 75, 19)], [(46.9, 85, 20), (82.0, 30, 20), (39.8, 75, 19)]):
+        r = vp.vp_from_segments(_segments_through(v, specs), 192, 144, p)
+        assert not r.valid and r.reason == "too_few_points", specs
