@@ -157,6 +157,9 @@ class VPParams:
     horizon_known_tol_deg: float = 2.0
     # ... and as a measurement of the VP (one sigma; half that gate, as the Manhattan check takes its prior)
     horizon_sigma_deg: float = 1.0
+    # ... and lines of one wall (near-parallel from the VP: their own crossing is ill-defined along them) are
+    # off that horizon only beyond the gate plus this many of their crossing's own sigmas across it
+    horizon_gate_sigmas: float = 2.0
     vertical_known_tol_deg: float = 2.0
     skirting_max_m: float = 0.3  # the highest a skirting board or a wall's lowest stripe is (floor-edge rule)
     # floor edges that put the walls closer together than this are no corridor's (a door's edge and a wall's,
@@ -718,7 +721,17 @@ def vp_from_segments(segs: np.ndarray, w: int, h: int, p: VPParams = DEFAULT_PAR
             return r  # too_few_points: a few lines of different things meet anywhere on the horizon
     r = _check(r, w, h, p, spread)
     if r.valid and known and _horizon_sine(*lines_vp, vert, w, h, p.focal_share * w) > q.horizon_known:
-        r.valid, r.reason = False, "off_horizon"  # the refinement left the horizon: lines of something else
+        # the refinement left the horizon: lines of something else; unless they are one wall's, whose crossing
+        # lies along them as far as its own uncertainty allows
+        if _one_wall(r, v0, v1, mx[inl], my[inl], p) and _near_horizon(
+            lines_vp, mx, my, ux, uy, ln, inl, p, horizon, p.focal_share * w
+        ):
+            # the fused VP came from the lines' crossing, far along them (each line's distance to the VP, so
+            # its weight, and which supports are one line were taken there): once more from the fused VP
+            r.x_v, r.y_v, r.sigma, r.sigma_y = _propagated_sigma(v0, v1, mx, my, ux, uy, ln, inl, p, horizon)
+            r = _check(r, w, h, p, spread)
+        else:
+            r.valid, r.reason = False, "off_horizon"
     return r
 
 
@@ -739,6 +752,17 @@ def _one_wall(r: VPResult, v0: float, v1: float, xs: np.ndarray, ys: np.ndarray,
     side = xs > v0 if r.right is not None else xs < v0
     below = ys > v1
     return bool(np.all(side & below & (np.arctan2(ys - v1, np.abs(xs - v0)) <= steepest)))
+
+
+def _near_horizon(lines_vp, mx, my, ux, uy, ln, inl, p: VPParams, horizon, f: float) -> bool:
+    """Whether the lines' own VP ``lines_vp`` lies within the horizon gate (``horizon_known_tol_deg`` at the
+    focal length) plus ``horizon_gate_sigmas`` of its own sigma across the horizon (the lines alone, no
+    horizon): one wall's near-parallel lines fix their crossing well across them but hardly along them, so
+    a point 2 degrees off the horizon may be a point on it."""
+    hx, hy, hb, _ = horizon
+    _, _, _, sy = _propagated_sigma(lines_vp[0], lines_vp[1], mx, my, ux, uy, ln, inl, p, None)
+    gate = f * math.tan(math.radians(p.horizon_known_tol_deg))
+    return abs(hx * lines_vp[0] + hy * lines_vp[1] - hb) <= gate + p.horizon_gate_sigmas * sy
 
 
 _NO_VERT = np.zeros(3)

@@ -4,6 +4,7 @@ distractors, the reasons for invalid results, and whether sigma means what it sa
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -490,3 +491,25 @@ def test_with_a_known_horizon_the_lines_of_one_wall_fix_the_vp_and_lines_of_diff
     for specs in ([(46.9, 85, 20), (-100.0, 25, 20), (39.8, 75, 19)], [(46.9, 85, 20), (82.0, 30, 20), (39.8, 75, 19)]):
         r = vp.vp_from_segments(_segments_through(v, specs), 192, 144, p)
         assert not r.valid and r.reason == "too_few_points", specs
+
+
+def test_one_wall_s_lines_are_off_the_horizon_only_beyond_their_own_uncertainty():
+    """The 2-degree horizon gate tests the lines' own crossing. One wall's near-parallel lines fix it well
+    across them and hardly along them: a crossing 4 degrees below the horizon is within 2 of its own sigmas
+    of it, so the VP is valid (on the horizon, where the lines cross it); lines of both walls meeting there
+    fix their crossing, and it is off the horizon."""
+    cam = cm.CameraModel().with_size(192, 144)
+    p = vp.params_for_camera_model(cam)
+    hx, hy, hb, _ = vp._known_horizon(vp._known_vertical(p), 192, 144, p)
+    v = (98.0, hb / hy + p.focal_share * 192 * math.tan(math.radians(4.0)))
+    wall = vp.vp_from_segments(_segments_through(v, [(46.9, 85, 20), (39.8, 75, 19), (44.0, 60, 15)]), 192, 144, p)
+    assert wall.valid and abs(wall.y_v - hb / hy) < 1.0
+    both = vp.vp_from_segments(_segments_through(v, [(46.9, 85, 20), (39.8, 75, 19), (140.0, 70, 20)]), 192, 144, p)
+    assert not both.valid and both.reason == "off_horizon"
+    strict = vp.vp_from_segments(
+        _segments_through(v, [(46.9, 85, 20), (39.8, 75, 19), (44.0, 60, 15)]),
+        192,
+        144,
+        replace(p, horizon_gate_sigmas=0.0),
+    )
+    assert not strict.valid and strict.reason == "off_horizon"
