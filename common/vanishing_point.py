@@ -717,13 +717,13 @@ def vp_from_segments(segs: np.ndarray, w: int, h: int, p: VPParams = DEFAULT_PAR
     wide = _pointing_at(v0, v1, mx, my, ux, uy, 3 * p.angle_tol_deg)
     r.left, r.right = _floor_edges(v0, v1, mx, my, st, wide, p, pixels)
     if r.support < p.min_segments and (r.left is None or r.right is None):
-        if not (known and _one_wall(r, v0, v1, mx[inl], my[inl], p)):
+        if not (known and _one_wall(r, v0, v1, mx, my, inl, p)):
             return r  # too_few_points: a few lines of different things meet anywhere on the horizon
     r = _check(r, w, h, p, spread)
     if r.valid and known and _horizon_sine(*lines_vp, vert, w, h, p.focal_share * w) > q.horizon_known:
         # the refinement left the horizon: lines of something else; unless they are one wall's, whose crossing
         # lies along them as far as its own uncertainty allows
-        if _one_wall(r, v0, v1, mx[inl], my[inl], p) and _near_horizon(
+        if _one_wall(r, v0, v1, mx, my, inl, p) and _near_horizon(
             lines_vp, mx, my, ux, uy, ln, inl, p, horizon, p.focal_share * w
         ):
             # the fused VP came from the lines' crossing, far along them (each line's distance to the VP, so
@@ -735,8 +735,8 @@ def vp_from_segments(segs: np.ndarray, w: int, h: int, p: VPParams = DEFAULT_PAR
     return r
 
 
-def _one_wall(r: VPResult, v0: float, v1: float, xs: np.ndarray, ys: np.ndarray, p: VPParams) -> bool:
-    """Whether the few supporting lines (centres ``xs, ys``) of a VP with one guideline are lines of that
+def _one_wall(r: VPResult, v0: float, v1: float, mx, my, inl, p: VPParams) -> bool:
+    """Whether the supporting lines (centres ``mx, my`` where ``inl``) of a VP with one guideline are lines of that
     guideline's wall below the camera, the one structure a known horizon lets a VP rest on: its floor edge
     and the wall's lines between it and the horizon (a wall line at height ``z`` images as a floor line at
     ``D h / (h - z)``: flatter than the floor edge, on its side). The horizon, a measurement of its own,
@@ -749,9 +749,12 @@ def _one_wall(r: VPResult, v0: float, v1: float, xs: np.ndarray, ys: np.ndarray,
         return False
     a, b, _ = g.line  # the guideline's normal; its angle below the horizontal is atan(|a| / |b|)
     steepest = math.atan2(abs(a), abs(b)) + math.radians(3 * p.angle_tol_deg)  # the floor-edge search's tolerance
-    side = xs > v0 if r.right is not None else xs < v0
-    below = ys > v1
-    return bool(np.all(side & below & (np.arctan2(ys - v1, np.abs(xs - v0)) <= steepest)))
+    right = r.right is not None
+    for i in np.flatnonzero(inl):  # a few lines: a loop costs less than array operations
+        dx, dy = mx[i] - v0, my[i] - v1
+        if dy <= 0 or (dx <= 0 if right else dx >= 0) or math.atan2(dy, abs(dx)) > steepest:
+            return False
+    return True
 
 
 def _near_horizon(lines_vp, mx, my, ux, uy, ln, inl, p: VPParams, horizon, f: float) -> bool:
