@@ -4,6 +4,7 @@ distractors, the reasons for invalid results, and whether sigma means what it sa
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -470,3 +471,45 @@ def test_a_known_horizon_is_a_measurement_of_the_vp():
     x1, y1, sx1, sy1 = vp._propagated_sigma(v[0], v[1], mx, my, ux, uy, ln, inl, p, (hx, hy, hb, hvar))
     assert y_h < y1 < v[1] and sy1 < sy0
     assert abs(x1 - v[0]) < 3.0
+
+
+def test_with_a_known_horizon_the_lines_of_one_wall_fix_the_vp_and_lines_of_different_things_do_not():
+    """A known camera, three lines: one wall's floor edge and its skirting's top, 7 degrees apart as seen from
+    the VP (issue 13's corridor B: the other wall's floor edge of no contrast), cross the horizon at the
+    VP: valid, with a sigma that the horizon's uncertainty over their grazing angle makes a few pixels, and
+    no delta_x (one guideline). The same count of lines from different things meeting on the horizon (one
+    above it on the other side, one steeper than the floor edge) is no VP."""
+    cam = cm.CameraModel().with_size(192, 144)
+    p = vp.params_for_camera_model(cam)
+    hx, hy, hb, _ = vp._known_horizon(vp._known_vertical(p), 192, 144, p)
+    v = (98.0, hb / hy)
+    wall = vp.vp_from_segments(_segments_through(v, [(46.9, 85, 20), (39.8, 75, 19), (44.0, 60, 15)]), 192, 144, p)
+    assert wall.valid and wall.support == 3 and wall.left is None and wall.right is not None
+    assert 1.0 < wall.sigma < 5.0 and abs(wall.x_v - v[0]) < 2 * wall.sigma
+    vp._crossings(wall, 72.0)
+    assert not wall.has_delta_x
+    for specs in ([(46.9, 85, 20), (-100.0, 25, 20), (39.8, 75, 19)], [(46.9, 85, 20), (82.0, 30, 20), (39.8, 75, 19)]):
+        r = vp.vp_from_segments(_segments_through(v, specs), 192, 144, p)
+        assert not r.valid and r.reason == "too_few_points", specs
+
+
+def test_one_wall_s_lines_are_off_the_horizon_only_beyond_their_own_uncertainty():
+    """The 2-degree horizon gate tests the lines' own crossing. One wall's near-parallel lines fix it well
+    across them and hardly along them: a crossing 4 degrees below the horizon is within 2 of its own sigmas
+    of it, so the VP is valid (on the horizon, where the lines cross it); lines of both walls meeting there
+    fix their crossing, and it is off the horizon."""
+    cam = cm.CameraModel().with_size(192, 144)
+    p = vp.params_for_camera_model(cam)
+    hx, hy, hb, _ = vp._known_horizon(vp._known_vertical(p), 192, 144, p)
+    v = (98.0, hb / hy + p.focal_share * 192 * math.tan(math.radians(4.0)))
+    wall = vp.vp_from_segments(_segments_through(v, [(46.9, 85, 20), (39.8, 75, 19), (44.0, 60, 15)]), 192, 144, p)
+    assert wall.valid and abs(wall.y_v - hb / hy) < 1.0
+    both = vp.vp_from_segments(_segments_through(v, [(46.9, 85, 20), (39.8, 75, 19), (140.0, 70, 20)]), 192, 144, p)
+    assert not both.valid and both.reason == "off_horizon"
+    strict = vp.vp_from_segments(
+        _segments_through(v, [(46.9, 85, 20), (39.8, 75, 19), (44.0, 60, 15)]),
+        192,
+        144,
+        replace(p, horizon_gate_sigmas=0.0),
+    )
+    assert not strict.valid and strict.reason == "off_horizon"
