@@ -536,7 +536,7 @@ FOXGLOVE_CLIENT = r"""
 import json, struct, sys, time
 import websocket
 port, want = int(sys.argv[1]), sys.argv[2]
-end = time.monotonic() + 20
+end = time.monotonic() + 45  # a loaded 2-core machine: the viewer's TLS session and first frames take a while
 ws = None
 while ws is None and time.monotonic() < end:
     try:
