@@ -120,7 +120,8 @@ def test_the_page_shows_live_frames_goes_to_corner2_and_the_emergency_stop_stops
     t0 = time.monotonic()
     page = Chromium(demo.console_url, log=SHOTS.parent / "chromium.log" if SHOTS.parent.is_dir() else None)
     try:
-        assert page.wait("vnav.frames > 10 && vnav.vpDrawn > 5", 20), page.evaluate("JSON.stringify(vnav)")[:500]
+        # (40 s: on a loaded 2-core machine the first valid VPs once came after more than 20 s)
+        assert page.wait("vnav.frames > 10 && vnav.vpDrawn > 5", 40), page.evaluate("JSON.stringify(vnav)")[:500]
         assert page.evaluate("document.querySelectorAll('[data-goto]').length") == 5  # the map's nodes
         assert page.evaluate("document.querySelector('[data-goto=corner2]').disabled"), "view only until unlocked"
         page.type_text("#password", PASSWORD)
