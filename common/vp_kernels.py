@@ -998,77 +998,16 @@ def floor_edges(
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _outer_pixel_line(v0, v1, xs, ys, ex, ey, mg, left, sin_tol, bin_rad, share, max_cot):
-    """The outermost line through the VP (v0, v1) below it on one side (``left``) that the edge pixels support
-    strongly: the pixels whose edge points at the VP (within ``asin(sin_tol)``) vote by gradient magnitude over
-    their angle from the VP in ``bin_rad`` bins smoothed over three; the outermost bin with ``share`` of the
-    side's best, climbed to its peak, its weighted mean angle over three bins; only lines with ``|dx / dy|``
-    at most ``max_cot`` (a floor edge no further than the widest plausible corridor). Returns (found, angle)."""
-    lo = math.pi / 2 if left else 0.0
-    nb = int((math.pi / 2) / bin_rad) + 3
-    hist = np.zeros(nb)
-    asum = np.zeros(nb)
-    s2 = sin_tol * sin_tol
-    for i in range(len(xs)):
-        dy = ys[i] - v1
-        if dy <= 2.0:
-            continue
-        dx = xs[i] - v0
-        if ((dx >= 0) if left else (dx <= 0)) or abs(dx) > max_cot * dy:
-            continue
-        gx, gy = np.float64(ex[i]), np.float64(ey[i])
-        dot = gx * dx + gy * dy
-        if dot * dot >= s2 * (gx * gx + gy * gy) * (dx * dx + dy * dy):
-            continue
-        aa = math.atan2(dy, dx)
-        b = min(max(int((aa - lo) / bin_rad) + 1, 0), nb - 1)
-        hist[b] += mg[i]
-        asum[b] += mg[i] * aa
-    sm = np.empty(nb)
-    for b in range(nb):
-        sm[b] = hist[b] + (hist[b - 1] if b > 0 else 0.0) + (hist[b + 1] if b + 1 < nb else 0.0)
-    best = sm.max()
-    if not best > 0:
-        return False, 0.0
-    # outermost: nearest the horizon, the largest angle on the left (towards pi), the smallest on the right
-    j = -1
-    for b in range(nb):
-        if sm[b] >= share * best:
-            if left or j < 0:
-                j = b
-    step = -1 if left else 1
-    while 0 <= j + step < nb and sm[j + step] > sm[j]:
-        j += step
-    wsum = 0.0
-    sa = 0.0
-    for b in range(max(j - 1, 0), min(j + 1, nb - 1) + 1):
-        wsum += hist[b]
-        sa += asum[b]
-    if not wsum > 0:
-        return False, 0.0
-    return True, sa / wsum
-
-
-@njit(cache=True, nogil=True, error_model="numpy")
-def _lowest_pixel_line(v0, v1, xs, ys, ex, ey, mg, outer, ratio, sin_tol, bin_rad, share):
-    """The lowest line through the VP (v0, v1), on the side of the outer line at angle ``outer`` (from the VP,
-    y down) and no more than ``ratio`` inside it in lateral distance (``|dx / dy|``), that the edge pixels
-    support: the pixels there whose edge points at the VP (within ``asin(sin_tol)``) vote by gradient
-    magnitude over their angle from the VP, in ``bin_rad`` bins smoothed over three; the innermost bin with
-    ``share`` of the wedge's best, climbed to its peak, its weighted mean angle over three bins. Returns
-    (found, angle, points)."""
-    left = outer > math.pi / 2
-    cot_outer = abs(1.0 / math.tan(outer))
-    inner = math.atan2(1.0, (-1.0 if left else 1.0) * cot_outer / ratio)
-    lo, hi = min(outer, inner), max(outer, inner)
-    nb = int((hi - lo) / bin_rad) + 3
+def _angle_votes(v0, v1, xs, ys, ex, ey, mg, left, cot_lo, cot_hi, sin_tol, lo, bin_rad, nb):
+    """The edge pixels below the VP (v0, v1) on one side (``left``), with ``|dx / dy|`` within [cot_lo,
+    cot_hi], whose edge points at the VP (within ``asin(sin_tol)``), voting by gradient magnitude over their
+    angle from the VP (y down) in ``nb`` bins of ``bin_rad`` from ``lo``. Returns (votes, the votes' angle
+    sums, each pixel's bin or -1, the votes smoothed over three bins)."""
     n = len(xs)
     hist = np.zeros(nb)
     asum = np.zeros(nb)
     bins = np.full(n, -1, np.int64)
     s2 = sin_tol * sin_tol
-    topc = cot_outer * 1.02
-    bottom = cot_outer / ratio
     for i in range(n):
         dy = ys[i] - v1
         if dy <= 2.0:
@@ -1077,7 +1016,7 @@ def _lowest_pixel_line(v0, v1, xs, ys, ex, ey, mg, outer, ratio, sin_tol, bin_ra
         if (dx >= 0) if left else (dx <= 0):
             continue
         c = abs(dx) / dy
-        if c > topc or c < bottom:
+        if c > cot_hi or c < cot_lo:
             continue
         gx, gy = np.float64(ex[i]), np.float64(ey[i])
         dot = gx * dx + gy * dy
@@ -1091,19 +1030,23 @@ def _lowest_pixel_line(v0, v1, xs, ys, ex, ey, mg, outer, ratio, sin_tol, bin_ra
     sm = np.empty(nb)
     for b in range(nb):
         sm[b] = hist[b] + (hist[b - 1] if b > 0 else 0.0) + (hist[b + 1] if b + 1 < nb else 0.0)
+    return hist, asum, bins, sm
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _voted_angle(hist, asum, sm, share, last):
+    """The peak of the smoothed votes ``sm`` reached from the first (or, ``last``, the last) bin with ``share``
+    of the best, climbing away from that end; its votes' weighted mean angle over three bins. Returns
+    (found, angle, first bin, last bin of the three)."""
     best = sm.max()
-    empty = np.zeros((0, 2))
+    nb = len(sm)
     if not best > 0:
-        return False, 0.0, empty
+        return False, 0.0, 0, -1
     j = -1
     for b in range(nb):
-        if sm[b] >= share * best:
-            if left:
-                if j < 0:
-                    j = b
-            else:
-                j = b
-    step = 1 if left else -1
+        if sm[b] >= share * best and (last or j < 0):
+            j = b
+    step = -1 if last else 1
     while 0 <= j + step < nb and sm[j + step] > sm[j]:
         j += step
     lo_b, hi_b = max(j - 1, 0), min(j + 1, nb - 1)
@@ -1113,19 +1056,53 @@ def _lowest_pixel_line(v0, v1, xs, ys, ex, ey, mg, outer, ratio, sin_tol, bin_ra
         wsum += hist[b]
         sa += asum[b]
     if not wsum > 0:
-        return False, 0.0, empty
+        return False, 0.0, 0, -1
+    return True, sa / wsum, lo_b, hi_b
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _outer_pixel_line(v0, v1, xs, ys, ex, ey, mg, left, sin_tol, bin_rad, share, max_cot):
+    """The outermost line through the VP (v0, v1) below it on one side (``left``) that the edge pixels support
+    strongly (``_angle_votes``): the outermost bin with ``share`` of the side's best (nearest the horizon: the
+    largest angle on the left, towards pi, the smallest on the right), climbed to its peak, its weighted mean
+    angle over three bins; only lines with ``|dx / dy|`` at most ``max_cot`` (a floor edge no further than
+    the widest plausible corridor). Returns (found, angle)."""
+    lo = math.pi / 2 if left else 0.0
+    nb = int((math.pi / 2) / bin_rad) + 3
+    hist, asum, _, sm = _angle_votes(v0, v1, xs, ys, ex, ey, mg, left, 0.0, max_cot, sin_tol, lo, bin_rad, nb)
+    ok, angle, _, _ = _voted_angle(hist, asum, sm, share, left)
+    return ok, angle
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _lowest_pixel_line(v0, v1, xs, ys, ex, ey, mg, outer, ratio, sin_tol, bin_rad, share):
+    """The lowest line through the VP (v0, v1), on the side of the outer line at angle ``outer`` (from the VP,
+    y down) and no more than ``ratio`` inside it in lateral distance (``|dx / dy|``), that the edge pixels
+    support (``_angle_votes``): the innermost bin with ``share`` of the wedge's best, climbed to its peak,
+    its weighted mean angle over three bins. Returns (found, angle, points: the pixels of those bins)."""
+    left = outer > math.pi / 2
+    cot_outer = abs(1.0 / math.tan(outer))
+    inner = math.atan2(1.0, (-1.0 if left else 1.0) * cot_outer / ratio)
+    lo, hi = min(outer, inner), max(outer, inner)
+    nb = int((hi - lo) / bin_rad) + 3
+    hist, asum, bins, sm = _angle_votes(
+        v0, v1, xs, ys, ex, ey, mg, left, cot_outer / ratio, cot_outer * 1.02, sin_tol, lo, bin_rad, nb
+    )
+    ok, angle, lo_b, hi_b = _voted_angle(hist, asum, sm, share, not left)
+    if not ok:
+        return False, 0.0, np.zeros((0, 2))
     cnt = 0
-    for i in range(n):
+    for i in range(len(xs)):
         if lo_b <= bins[i] <= hi_b:
             cnt += 1
     pts = np.empty((cnt, 2))
     k = 0
-    for i in range(n):
+    for i in range(len(xs)):
         if lo_b <= bins[i] <= hi_b:
             pts[k, 0] = xs[i]
             pts[k, 1] = ys[i]
             k += 1
-    return True, sa / wsum, pts
+    return True, angle, pts
 
 
 def compile_all() -> None:
