@@ -4,13 +4,12 @@ In: ``camera/thumb`` (Image; latest only, so it can run on a workstation over a 
 ``base/odom`` (Odometry, optional: the distance travelled drives the tracker's motion prior; the distance
 and the turn weigh each frame's evidence). Out: ``place`` (PlaceEstimate, one per thumbnail processed)
 and, on a map with node views, ``place/node`` (NodeView: the thumbnail against every node's stored views,
-``common/node_views.py``). Serves its map
-(``--map FOLDER``: ``map.json`` and ``refs/``) on queryables: ``map/topology`` (the flattened map
-document, JSON), ``map/refs`` (the reference index, JSON), ``map/refs/<set>`` (JSON: name, count,
-positions in metres, length, selection, image size) and ``map/refs/<set>/images`` (the set's ``.npz``
-bytes, ``common/refset.py``). The step is ``common/matching.py``'s ``PlaceMatcher``; the matching itself
-is ``common/appearance.py``. A thumbnail it cannot use is an invalid message on ``camera/thumb``: counted
-in health, logged once.
+``common/node_views.py``). Serves its map (``--map FOLDER``: ``map.json`` and ``refs/``) on queryables:
+``map/topology`` (the flattened map document, JSON), ``map/refs`` (the reference index, JSON),
+``map/refs/<set>`` (JSON: name, count, positions in metres, length, selection, image size) and
+``map/refs/<set>/images`` (the set's ``.npz`` bytes, ``common/refset.py``). The step is
+``common/matching.py``'s ``PlaceMatcher``; the matching itself is ``common/appearance.py``. A thumbnail it
+cannot use is an invalid message on ``camera/thumb``: counted in health, logged once.
 """
 
 from __future__ import annotations
@@ -62,8 +61,9 @@ def run(args) -> int:
                 continue
             try:
                 with node.timed():
-                    est = matcher.step(frame.array())
-                    seen = views.match(frame.array()) if views else None
+                    image = frame.array()  # (a JPEG thumbnail is decoded here: once, for both)
+                    est = matcher.step(image)
+                    seen = views.match(image) if views else None
             except Exception as e:  # a frame we cannot use must not end the process, nor log a line per frame
                 node.invalid(topics.CAMERA_THUMB, str(e))  # counted in health, logged once per key
                 node.state, node.detail = "degraded", f"unusable thumbnail {frame.seq}: {e}"
