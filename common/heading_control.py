@@ -259,15 +259,12 @@ class CorridorTrack:
         th = cm.heading_from_xv(p, x_v)
         return (crossings[1] - crossings[0]) * p.cam_height * math.cos(th) / (p.s_u * math.sin(p.pitch))
 
-    def _width_var(self, x_v: float, crossings, learn: bool) -> float:
-        """The variance (m^2) a frame's delta_x gets from its guidelines' width disagreeing with the
-        corridor's (half the width's error: one guideline off moves delta_x by half its own error); learns
-        the width (``learn``: not near the end)."""
+    def _width_var(self, w: float | None, learn: bool) -> float:
+        """The variance (m^2) a frame's delta_x gets from the width its guidelines imply (``w``, metres;
+        None: no two guidelines) disagreeing with the corridor's (half the width's error: one guideline off
+        moves delta_x by half its own error); learns the width (``learn``: not near the end)."""
         p = self.p
-        if crossings is None or p.width_rate <= 0 or p.width_frames <= 0:
-            return 0.0
-        w = self.implied_width(x_v, crossings)
-        if not math.isfinite(w):
+        if w is None or not math.isfinite(w) or p.width_rate <= 0 or p.width_frames <= 0:
             return 0.0
         if self.width is None:
             if learn:
@@ -296,11 +293,11 @@ class CorridorTrack:
         only; the offset is dead-reckoned. ``sigma`` (pixels) weights the frame's delta_x, and so does the
         width its guidelines' ``crossings`` (left, right, relative to x_v) imply."""
         p = self.p
-        if delta_x is not None and crossings is not None and self.width is not None and p.width_reject > 0:
-            w = self.implied_width(x_v, crossings)
+        w = self.implied_width(x_v, crossings) if delta_x is not None and crossings is not None else None
+        if w is not None and self.width is not None and p.width_reject > 0:
             if math.isfinite(w) and abs(w - self.width) > p.width_reject * self.width:
-                delta_x, crossings = None, None  # not the corridor's floor edges: the axis only
-        r = self.lateral_var(sigma) + self._width_var(x_v, crossings if delta_x is not None else None, not strict)
+                delta_x, w = None, None  # not the corridor's floor edges: the axis only
+        r = self.lateral_var(sigma) + self._width_var(w, not strict)
         self.advance(distance, heading)
         axis, off = self.measure(heading, x_v, 0.0 if delta_x is None else delta_x)
         if delta_x is None:
